@@ -1,0 +1,1 @@
+"""Planners and estimators: VO-MPC, safety shield, deterministic MPC, ORCA, goal tracking."""

@@ -1,0 +1,37 @@
+"""The policy interface shared by every planner, baseline and learned policy.
+
+A policy acts for all live agents of a step at once (so batch planners pay their overhead
+once), from the observations and infos that the environment returns; it never reads the true
+state. Telemetry of the last call (solver time, fallbacks, shield interventions ...) goes in
+``last_info``, one dict per agent.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from typing import Any
+
+import numpy as np
+
+
+class Policy(ABC):
+    """Base class: ``reset`` with the env at the start of each episode, then ``act`` each step."""
+
+    #: Short name used in tables and on the command line.
+    name: str = "policy"
+
+    def __init__(self) -> None:
+        self.last_info: dict[str, dict[str, Any]] = {}
+        self.accel_limit = np.inf
+
+    def reset(self, env, seed: int | None = None) -> None:
+        """Prepare for a new episode of ``env`` (already reset). ``seed`` seeds any randomness."""
+        self.accel_limit = float(env.accel_limit)
+        self.last_info = {}
+
+    @abstractmethod
+    def act(self, observations: dict[str, np.ndarray], infos: dict[str, dict]) -> dict[str, np.ndarray]:
+        """Accelerations (2,) in m/s^2 for every agent in ``observations``."""
+
+    def clip(self, u: np.ndarray) -> np.ndarray:
+        return np.clip(u, -self.accel_limit, self.accel_limit)

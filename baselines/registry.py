@@ -1,0 +1,89 @@
+"""Policies by name, as the command line spells them.
+
+==================  =======================================================================
+name                policy
+==================  =======================================================================
+goal                PD tracking of the reference, no avoidance
+vo-mpc              chance-constrained VO-MPC, default (one-sided) constraint mode
+vo-mpc-paper        VO-MPC with the paper's both-half-planes constraints
+det-mpc             deterministic MPC with position-level separating hyperplanes
+orca                ORCA (pyrvo / RVO2)
+goal+shield         the goal tracker behind the VO safety shield
+ppo:PATH            a saved Stable-Baselines3 model (trusted files only: pickle)
+ppo+shield:PATH     the same behind the shield
+==================  =======================================================================
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+from baselines.goal import GoalTracking
+from baselines.policy import Policy
+
+
+def _vo_mpc(**kw):
+    from baselines.vo_mpc import VOMPC
+
+    return VOMPC(**kw)
+
+
+def _vo_mpc_paper(**kw):
+    from baselines.vo_mpc import VOMPC
+
+    kw.setdefault("mode", "paper")
+    return VOMPC(**kw)
+
+
+def _det_mpc(**kw):
+    from baselines.det_mpc import DeterministicMPC
+
+    return DeterministicMPC(**kw)
+
+
+def _orca(**kw):
+    from baselines.orca import ORCAPolicy
+
+    return ORCAPolicy(**kw)
+
+
+def _shielded(inner: Policy, **kw) -> Policy:
+    from baselines.shield import ShieldedPolicy, VOShield
+
+    return ShieldedPolicy(inner, VOShield(**kw))
+
+
+def _ppo(path: str, shield: bool, **kw) -> Policy:
+    from agents.sb3_policy import SB3Policy
+
+    policy = SB3Policy(path)
+    return _shielded(policy, **kw) if shield else policy
+
+
+POLICIES: dict[str, Callable[..., Policy]] = {
+    "goal": lambda **kw: GoalTracking(**kw),
+    "vo-mpc": _vo_mpc,
+    "vo-mpc-paper": _vo_mpc_paper,
+    "det-mpc": _det_mpc,
+    "orca": _orca,
+    "goal+shield": lambda **kw: _shielded(GoalTracking(), **kw),
+}
+
+
+def policy_names() -> list[str]:
+    return [*POLICIES, "ppo:PATH", "ppo+shield:PATH"]
+
+
+def make_policy(name: str, **options: Any) -> Policy:
+    """Build the policy called ``name`` (see the module table) with ``options``."""
+    if name.startswith("ppo:"):
+        return _ppo(name[4:], shield=False, **options)
+    if name.startswith("ppo+shield:"):
+        return _ppo(name[len("ppo+shield:") :], shield=True, **options)
+    if name not in POLICIES:
+        raise ValueError(f"unknown policy {name!r}; known: {', '.join(policy_names())}")
+    try:
+        return POLICIES[name](**options)
+    except ImportError as exc:
+        raise ValueError(f"policy {name!r} is not available here: {exc}") from None

@@ -1,0 +1,43 @@
+"""vo-env: a PettingZoo environment of noisy double-integrator agents, for safe multi-agent
+motion planning and learning. See :mod:`vo_env.env` for the environment's documentation."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from vo_env.dynamics import DoubleIntegrator, Dynamics
+from vo_env.env import VOParallelEnv
+from vo_env.noise import PAPER_W, NoiseSpec
+from vo_env.scenario_file import ScenarioFileError, load_scenario_file
+from vo_env.scenarios import SCENARIOS, RewardSpec, Scenario, make_scenario
+
+__version__ = "0.1.0"
+
+
+def parallel_env(scenario: str | Scenario = "paper4", **options: Any) -> VOParallelEnv:
+    """The PettingZoo ParallelEnv. ``options``: see :class:`vo_env.env.VOParallelEnv`."""
+    return VOParallelEnv(scenario, **options)
+
+
+def env(scenario: str | Scenario = "paper4", **options: Any):
+    """The AEC version of :func:`parallel_env` (PettingZoo's ``parallel_to_aec``)."""
+    from pettingzoo.utils.conversions import parallel_to_aec
+
+    return parallel_to_aec(parallel_env(scenario, **options))
+
+
+__all__ = [
+    "PAPER_W",
+    "SCENARIOS",
+    "DoubleIntegrator",
+    "Dynamics",
+    "NoiseSpec",
+    "RewardSpec",
+    "Scenario",
+    "ScenarioFileError",
+    "VOParallelEnv",
+    "env",
+    "load_scenario_file",
+    "make_scenario",
+    "parallel_env",
+]

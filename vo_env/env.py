@@ -1,0 +1,439 @@
+"""The vo-env PettingZoo parallel environment: noisy planar double integrators going to goals.
+
+==================  ==================================================================
+Import              ``vo_env.parallel_env(scenario="paper4")`` / ``vo_env.env(...)`` (AEC)
+Actions             continuous, ``Box(-a_max, a_max, (2,))`` accelerations in m/s^2
+Parallel API        yes
+Agents              ``agent_0 .. agent_{n-1}`` in scenario order
+Observation shape   ``(11 + 6 K,)`` with K = ``n_neighbors`` (default 4)
+Observation values  ``(-inf, inf)``, float32
+State shape         ``(6 n + 4 m,)`` true agent states, goals and obstacle states
+==================  ==================================================================
+
+Description
+    Each agent is a disc of radius r_i with state x = [px, py, vx, vy] (m, m/s) and input
+    u = [ax, ay] (m/s^2), stepped with the exact zero-order-hold double integrator
+    ``x' = A x + B u + w`` at sampling time ``dt`` (default 0.05 s), ``Cov(w) = dt^2 s W``
+    (DESIGN.md s.2). Non-cooperative obstacles move at constant velocity and avoid no one.
+    Agents measure the others' positions and velocities with Gaussian noise ``s M``, and their
+    own state with noise ``s S`` (zero by default). The true state is never in an observation;
+    it is in ``state()`` and in the metrics.
+
+Action space
+    ``Box(-a_max, a_max, (2,), float32)``, a_max = ``accel_limit`` (default 5 m/s^2 per axis).
+    Out-of-range values are clipped to the box. NaN or inf, a wrong shape, an unknown agent, an
+    agent that has already finished, or a live agent left out of the dict raise ``ValueError``
+    naming the agent and the problem.
+
+Observation space (per agent; all measured, never true, values)
+    ===========  =====================================================  ======
+    index        entry                                                   unit
+    ===========  =====================================================  ======
+    0, 1         own position px, py (measured)                          m
+    2, 3         own velocity vx, vy (measured)                          m/s
+    4, 5         goal minus own position                                 m
+    6, 7         current reference position minus own position           m
+    8, 9         current reference velocity                              m/s
+    10           own radius                                              m
+    11 + 6k + 0  neighbour k: measured position minus own position, x    m
+    11 + 6k + 1  neighbour k: ... y                                      m
+    11 + 6k + 2  neighbour k: measured velocity minus own velocity, x    m/s
+    11 + 6k + 3  neighbour k: ... y                                      m/s
+    11 + 6k + 4  neighbour k: radius                                     m
+    11 + 6k + 5  neighbour k: valid (1) or empty slot (0)                -
+    ===========  =====================================================  ======
+    Neighbours are the K closest other entities (agents, done agents and obstacles) within
+    ``sensing_radius`` (default 3 m), closest first; empty slots are all zero.
+
+Rewards (weights from the scenario's ``RewardSpec``)
+    ``progress * (d_goal[t-1] - d_goal[t]) + collision * [in collision] + effort * |u|^2
+    + goal * [goal reached this step]``; defaults 1 per metre, -10 per step in collision,
+    -0.001 per (m/s^2)^2, +10 once.
+
+Starting state
+    Agents at the scenario's starts, at rest; obstacles at their starts. Generated scenarios
+    (``random``, ``movers``) draw their layout from the reset seed.
+
+Episode end
+    * goal reached (**termination**, if ``terminate_on_goal``, default True): the agent's true
+      centre is within the goal tolerance (default 0.1 m). It leaves ``agents`` and stays
+      physically present, holding its position, so the others still see and avoid it.
+    * collision (``on_collision``): ``"continue"`` (default) penalises and goes on;
+      ``"terminate"`` ends the colliding agents (**termination**; they hold position);
+      ``"end"`` ends every agent (**termination**).
+    * step limit (**truncation**): ``max_steps`` (the scenario's, default 1.5 x the reference
+      duration / dt; 300 steps for the paper's scenarios).
+
+Infos (``infos[agent]``): everything a planner needs, from measurements only
+    ``state`` (4,) own measured state; ``goal`` (2,); ``radius``; ``reference`` (H+1, 4) the
+    reference states for steps t..t+H (H = ``reference_horizon``, default 25); ``step``,
+    ``time`` (s), ``dt`` (s); ``neighbors``: ``ids`` (M,) entity ids (agents ``0..n-1``, obstacles
+    ``n..``), ``states`` (M, 4) measured [p, v], ``radii`` (M,), ``is_agent`` (M,) for the
+    up-to ``max_neighbors`` (default 10) closest entities within ``sensing_radius``; and the
+    per-step safety facts from the true state: ``collision`` (bool), ``clearance`` (m, to the
+    nearest entity, capped at 1 m), ``goal_reached`` (bool). When the last agent finishes,
+    ``episode`` holds the episode's metrics (see ``vo_env.metrics``).
+"""
+
+from __future__ import annotations
+
+from typing import Any, ClassVar
+
+import gymnasium
+import numpy as np
+from gymnasium.utils import seeding
+from pettingzoo import ParallelEnv
+
+from vo_env.dynamics import DoubleIntegrator, Dynamics
+from vo_env.metrics import EpisodeStats
+from vo_env.noise import NoiseSpec, cholesky_psd
+from vo_env.recording import EpisodeLog
+from vo_env.scenario_file import load_scenario_file
+from vo_env.scenarios import Scenario, make_scenario, scenario_uses_rng
+from vo_env.sensing import nearest_neighbors
+from vo_env.simulator import World
+
+SELF_FEATURES = 11
+NEIGHBOR_FEATURES = 6
+COLLISION_MODES = ("continue", "terminate", "end")
+
+
+class VOParallelEnv(ParallelEnv):
+    """PettingZoo ParallelEnv of noisy double-integrator agents (see the module docstring)."""
+
+    metadata: ClassVar[dict[str, Any]] = {
+        "name": "vo_env_v0",
+        "render_modes": ["human", "rgb_array"],
+        "render_fps": 20,
+        "is_parallelizable": True,
+    }
+
+    def __init__(
+        self,
+        scenario: str | Scenario = "paper4",
+        *,
+        scenario_file: str | None = None,
+        n_agents: int | None = None,
+        noise_scale: float = 1.0,
+        noise: NoiseSpec | None = None,
+        max_steps: int | None = None,
+        render_mode: str | None = None,
+        n_neighbors: int = 4,
+        max_neighbors: int = 10,
+        sensing_radius: float = 3.0,
+        accel_limit: float = 5.0,
+        reference_horizon: int = 25,
+        goal_tolerance: float | None = None,
+        terminate_on_goal: bool = True,
+        on_collision: str = "continue",
+        dynamics: Dynamics | None = None,
+        record: bool = False,
+        **scenario_options: Any,
+    ) -> None:
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(
+                f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}"
+            )
+        if on_collision not in COLLISION_MODES:
+            raise ValueError(f"on_collision must be one of {COLLISION_MODES}, got {on_collision!r}")
+        _check_positive("accel_limit", accel_limit)
+        _check_positive("sensing_radius", sensing_radius)
+        for name, value, minimum in (("n_neighbors", n_neighbors, 0), ("max_neighbors", max_neighbors, 0),
+                                     ("reference_horizon", reference_horizon, 0)):  # fmt: skip
+            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < minimum:
+                raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
+        if n_agents is not None:
+            scenario_options["n_agents"] = n_agents
+        self._scenario_name: str | None = None
+        if scenario_file is not None:
+            if scenario_options:
+                raise ValueError(
+                    f"scenario options {sorted(scenario_options)} cannot be combined with scenario_file"
+                )
+            base = load_scenario_file(scenario_file)
+        elif isinstance(scenario, Scenario):
+            base = scenario
+        else:
+            self._scenario_name = scenario
+            base = make_scenario(scenario, np.random.default_rng(0), **scenario_options)
+        self._scenario_options = scenario_options
+        self._overrides: dict[str, Any] = {}
+        if max_steps is not None:
+            if isinstance(max_steps, bool) or not isinstance(max_steps, (int, np.integer)) or max_steps < 1:
+                raise ValueError(f"max_steps must be an integer >= 1, got {max_steps!r}")
+            self._overrides["max_steps"] = int(max_steps)
+        if goal_tolerance is not None:
+            _check_positive("goal_tolerance", goal_tolerance)
+            self._overrides["goal_tolerance"] = float(goal_tolerance)
+        self.scenario = base.with_options(**self._overrides) if self._overrides else base
+
+        self.noise = noise if noise is not None else NoiseSpec.paper(noise_scale)
+        if noise is not None and noise_scale != 1.0:
+            self.noise = noise.with_scale(noise_scale)
+        self.dynamics = dynamics if dynamics is not None else DoubleIntegrator(self.scenario.dt)
+        if abs(self.dynamics.dt - self.scenario.dt) > 1e-12:
+            raise ValueError(f"dynamics dt {self.dynamics.dt} differs from the scenario's {self.scenario.dt}")
+        self.dt = self.scenario.dt
+        self.render_mode = render_mode
+        self.n_neighbors = int(n_neighbors)
+        self.max_neighbors = max(int(max_neighbors), self.n_neighbors)
+        self.sensing_radius = float(sensing_radius)
+        self.accel_limit = float(accel_limit)
+        self.reference_horizon = int(reference_horizon)
+        self.terminate_on_goal = bool(terminate_on_goal)
+        self.on_collision = on_collision
+        self.record = bool(record)
+
+        n = self.scenario.n_agents
+        self.possible_agents = [f"agent_{i}" for i in range(n)]
+        self.agent_name_mapping = {a: i for i, a in enumerate(self.possible_agents)}
+        obs_dim = SELF_FEATURES + NEIGHBOR_FEATURES * self.n_neighbors
+        self._observation_spaces = {
+            a: gymnasium.spaces.Box(-np.inf, np.inf, (obs_dim,), np.float32) for a in self.possible_agents
+        }
+        self._action_spaces = {
+            a: gymnasium.spaces.Box(-self.accel_limit, self.accel_limit, (2,), np.float32)
+            for a in self.possible_agents
+        }
+        m = self.scenario.n_obstacles
+        self.state_space = gymnasium.spaces.Box(-np.inf, np.inf, (6 * n + 4 * m,), np.float32)
+        self._meas_factor = cholesky_psd(self.noise.measurement_covariance())
+        self._self_factor = cholesky_psd(self.noise.self_measurement_covariance())
+        self.np_random, _ = seeding.np_random(None)
+        self.agents: list[str] = []
+        self.world: World | None = None
+        self.episode_log: EpisodeLog | None = None
+        self._renderer = None
+
+    # ------------------------------------------------------------------ spaces
+    def observation_space(self, agent: str) -> gymnasium.spaces.Box:
+        return self._observation_spaces[agent]
+
+    def action_space(self, agent: str) -> gymnasium.spaces.Box:
+        return self._action_spaces[agent]
+
+    # ------------------------------------------------------------------ episode
+    def reset(self, seed: int | None = None, options: dict | None = None):
+        if seed is not None or self.world is None:
+            self.np_random, _ = seeding.np_random(seed)
+        if self._scenario_name is not None and scenario_uses_rng(self._scenario_name):
+            built = make_scenario(self._scenario_name, self.np_random, **self._scenario_options)
+            self.scenario = built.with_options(**self._overrides) if self._overrides else built
+        sc = self.scenario
+        self.world = World(sc.starts, sc.radii, sc.obstacle_starts, sc.obstacle_velocities,
+                           sc.obstacle_radii, dynamics=self.dynamics, noise=self.noise)  # fmt: skip
+        self.agents = list(self.possible_agents)
+        self._live = np.ones(sc.n_agents, dtype=bool)
+        self._reached = np.zeros(sc.n_agents, dtype=bool)
+        self.stats = EpisodeStats(sc.n_agents, self.world.radii, self.dt, sc.goal_tolerance)
+        collided, clearance = self.stats.update(self.world.positions, sc.goals)
+        self._goal_dist = np.linalg.norm(self.world.x[:, :2] - sc.goals, axis=1)
+        self.episode_log = (
+            EpisodeLog(sc.name, self.dt, sc.goals, sc.radii, sc.obstacle_radii) if self.record else None
+        )
+        reference = sc.reference_states(0, self.reference_horizon)
+        if self.episode_log is not None:
+            self.episode_log.record(self.world.x, self.world.obstacle_pos, reference[:, 0, :2])
+        observations, infos = self._observe(reference, collided, clearance)
+        if self.render_mode == "human":
+            self.render()
+        return observations, infos
+
+    def step(self, actions: dict[str, Any]):
+        if self.world is None:
+            raise RuntimeError("call reset() before step()")
+        if not self.agents:
+            raise RuntimeError("the episode is over (no live agents); call reset()")
+        u = self._validate_actions(actions)
+        sc = self.scenario
+        world = self.world
+        world.step(u, self.np_random)
+        stepping = self.agents
+        collided, clearance = self.stats.update(world.positions, sc.goals, u)
+        goal_dist = np.linalg.norm(world.x[:, :2] - sc.goals, axis=1)
+        at_goal = goal_dist <= sc.goal_tolerance
+        newly = at_goal & ~self._reached & self._live
+        self._reached |= at_goal & self._live
+        rw = sc.reward
+        rewards_all = (
+            rw.progress * (self._goal_dist - goal_dist)
+            + rw.collision * collided
+            + rw.effort * np.einsum("ij,ij->i", u, u)
+            + rw.goal * newly
+        )
+        self._goal_dist = goal_dist
+
+        done = np.zeros(sc.n_agents, dtype=bool)
+        if self.terminate_on_goal:
+            done |= at_goal & self._live
+        if self.on_collision == "terminate":
+            done |= collided & self._live
+        elif self.on_collision == "end" and collided.any():
+            done |= self._live
+        truncate = world.time_step >= sc.max_steps
+        world.freeze(done)
+
+        reference = sc.reference_states(world.time_step, self.reference_horizon)
+        if self.episode_log is not None:
+            self.episode_log.record(world.x, world.obstacle_pos, reference[:, 0, :2], u)
+        observations, infos = self._observe(reference, collided, clearance, stepping)
+        idx = self.agent_name_mapping
+        rewards = {a: float(rewards_all[idx[a]]) for a in stepping}
+        terminations = {a: bool(done[idx[a]]) for a in stepping}
+        truncations = {a: bool(truncate and not done[idx[a]]) for a in stepping}
+        self._live &= ~done
+        if truncate:
+            self._live[:] = False
+        self.agents = [a for a in stepping if self._live[idx[a]]]
+        if not self.agents:
+            summary = self.episode_summary()
+            for a in stepping:
+                infos[a]["episode"] = summary
+        if self.render_mode == "human":
+            self.render()
+        return observations, rewards, terminations, truncations, infos
+
+    def _validate_actions(self, actions: dict[str, Any]) -> np.ndarray:
+        if not isinstance(actions, dict):
+            raise ValueError(
+                f"actions must be a dict from agent name to a (2,) array, got {type(actions).__name__}"
+            )
+        idx = self.agent_name_mapping
+        for a in actions:
+            if a not in idx:
+                raise ValueError(f"action for unknown agent {a!r}; agents are {self.possible_agents[0]}..")
+            if not self._live[idx[a]]:
+                raise ValueError(f"action for agent {a!r}, which has already finished this episode")
+        if len(actions) != len(self.agents):
+            missing = [a for a in self.agents if a not in actions]
+            raise ValueError(f"no action for live agent(s) {missing}")
+        u = np.zeros((self.scenario.n_agents, 2))
+        rows = [idx[a] for a in actions]
+        try:
+            stacked = np.asarray(list(actions.values()), dtype=float)
+        except (ValueError, TypeError):
+            stacked = None
+        if stacked is None or stacked.shape != (len(rows), 2) or not np.isfinite(stacked).all():
+            for a, value in actions.items():
+                try:
+                    arr = np.asarray(value, dtype=float)
+                except (ValueError, TypeError):
+                    raise ValueError(f"action for {a!r} is not numeric: {value!r}") from None
+                if arr.shape != (2,):
+                    raise ValueError(f"action for {a!r} must have shape (2,), got {arr.shape}")
+                if not np.isfinite(arr).all():
+                    raise ValueError(f"action for {a!r} contains NaN or inf: {arr}")
+            raise AssertionError("unreachable")  # pragma: no cover
+        u[rows] = np.clip(stacked, -self.accel_limit, self.accel_limit)
+        return u
+
+    # ------------------------------------------------------------------ sensing
+    def _observe(self, reference: np.ndarray, collided: np.ndarray, clearance: np.ndarray,
+                 agents: list[str] | None = None):  # fmt: skip
+        """Measurements, observations and infos for ``agents`` (default: the live ones)."""
+        agents = self.agents if agents is None else agents
+        world = self.world
+        sc = self.scenario
+        n = sc.n_agents
+        rng = self.np_random
+        pos, vel = world.positions, world.velocities
+        radii = world.radii
+        idx, _ = nearest_neighbors(pos, n, self.max_neighbors, self.sensing_radius)
+        valid = idx >= 0
+        safe_idx = np.where(valid, idx, 0)
+        # one independent measurement per (observer, neighbour) pair; drawn for every slot so
+        # the random stream does not depend on who is in range
+        noise = rng.standard_normal((n, self.max_neighbors, 4)) @ self._meas_factor.T
+        meas = np.concatenate([pos[safe_idx], vel[safe_idx]], axis=-1) + noise
+        own = world.x + rng.standard_normal((n, 4)) @ self._self_factor.T
+        nb_radii = np.where(valid, radii[safe_idx], 0.0)
+
+        k = self.n_neighbors
+        obs = np.zeros((n, SELF_FEATURES + NEIGHBOR_FEATURES * k), dtype=np.float32)
+        obs[:, 0:4] = own
+        obs[:, 4:6] = sc.goals - own[:, :2]
+        obs[:, 6:8] = reference[:, 0, :2] - own[:, :2]
+        obs[:, 8:10] = reference[:, 0, 2:]
+        obs[:, 10] = sc.radii
+        if k:
+            nb = np.zeros((n, k, NEIGHBOR_FEATURES))
+            vk = valid[:, :k, None]
+            nb[:, :, 0:4] = np.where(vk, meas[:, :k] - own[:, None, :], 0.0)
+            nb[:, :, 4] = nb_radii[:, :k]
+            nb[:, :, 5] = valid[:, :k]
+            obs[:, SELF_FEATURES:] = nb.reshape(n, -1)
+
+        step = world.time_step
+        t = step * self.dt
+        is_agent = idx < n
+        amap = self.agent_name_mapping
+        observations, infos = {}, {}
+        for a in agents:
+            i = amap[a]
+            m = valid[i]
+            observations[a] = obs[i]
+            infos[a] = {
+                "state": own[i],
+                "goal": sc.goals[i],
+                "radius": float(sc.radii[i]),
+                "reference": reference[i],
+                "step": step,
+                "time": t,
+                "dt": self.dt,
+                "neighbors": {
+                    "ids": idx[i, m],
+                    "states": meas[i, m],
+                    "radii": nb_radii[i, m],
+                    "is_agent": is_agent[i, m],
+                },
+                "collision": bool(collided[i]),
+                "clearance": float(clearance[i]),
+                "goal_reached": bool(self._reached[i]),
+            }
+        return observations, infos
+
+    # ------------------------------------------------------------------ extras
+    def state(self) -> np.ndarray:
+        """True global state: agent states (n*4), goals (n*2), obstacle [p, v] (m*4); float32."""
+        if self.world is None:
+            raise RuntimeError("call reset() before state()")
+        w = self.world
+        obstacles = np.hstack([w.obstacle_pos, w.obstacle_vel]).ravel()
+        return np.concatenate([w.x.ravel(), self.scenario.goals.ravel(), obstacles]).astype(np.float32)
+
+    def episode_summary(self) -> dict:
+        """Metrics of the episode so far (``vo_env.metrics.EpisodeStats.summary``)."""
+        if self.world is None:
+            raise RuntimeError("call reset() before episode_summary()")
+        out = self.stats.summary()
+        out["scenario"] = self.scenario.name
+        out["n_agents"] = self.scenario.n_agents
+        return out
+
+    def render(self):
+        if self.render_mode is None:
+            gymnasium.logger.warn("render() called without a render_mode; pass render_mode='rgb_array'")
+            return None
+        if self.world is None:
+            raise RuntimeError("call reset() before render()")
+        if self._renderer is None:
+            from vo_env.rendering import Renderer
+
+            self._renderer = Renderer(self.scenario, human=self.render_mode == "human",
+                                      fps=self.metadata["render_fps"])  # fmt: skip
+        frame = self._renderer.draw(self.world, self.world.time_step * self.dt)
+        return frame if self.render_mode == "rgb_array" else None
+
+    def close(self) -> None:
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+
+
+def _check_positive(name: str, value: Any) -> None:
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a positive number, got {value!r}") from None
+    if not np.isfinite(v) or v <= 0:
+        raise ValueError(f"{name} must be a positive number, got {value!r}")

@@ -1,0 +1,323 @@
+"""Velocity-obstacle geometry: collision cones, chance-constraint margins, side rule.
+
+This is the single home of the VO maths used by the planner, the safety shield and the metrics
+(DESIGN.md section 3). Everything is pure NumPy, vectorised over arbitrary leading dimensions
+``...`` (inputs broadcast against each other), and never returns NaN or emits floating-point
+warnings for finite inputs, including the degenerate cases (overlapping discs, coincident
+centres, zero relative velocity).
+
+Conventions (host ``i``, neighbour ``j``; positions in m, velocities in m/s):
+
+* ``p_ij = p_j - p_i`` (..., 2), ``r = r_i + r_j`` (...), ``v_ij = v_i - v_j`` (..., 2).
+* ``sin a = r / |p_ij|``, ``cos a = sqrt(|p_ij|^2 - r^2) / |p_ij|``; ``R(t)`` rotates
+  counter-clockwise by ``t``.
+* Tangents ``T1 = R(-a) p_ij``, ``T2 = R(+a) p_ij`` and outward normals ``N1 = R(-pi/2) T1``,
+  ``N2 = R(+pi/2) T2``, all returned as unit vectors.
+* ``v_ij`` is in the collision cone iff ``N1 . v_ij <= 0`` and ``N2 . v_ij <= 0``.
+
+Degenerate geometry. When the discs overlap or touch (``|p_ij| <= r``) the half-angle is
+clamped to ``a = pi/2``: the tangents become ``-/+`` the perpendicular of the direction and both
+normals become ``-direction``. This is the continuous limit at ``|p_ij| = r`` and is the only
+safe constraint left, "separate along ``-p_ij``". Coincident centres (``|p_ij| < 1e-12``) use
+the fixed fallback direction ``(1, 0)``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from scipy.special import erfcinv
+
+__all__ = [
+    "Cone",
+    "choose_side",
+    "clearance",
+    "collision_cone",
+    "in_cone",
+    "kappa",
+    "pairwise_distances",
+    "ray_hits_disc",
+    "side_normal",
+    "velocity_constraint",
+]
+
+FloatArray = NDArray[np.float64]
+BoolArray = NDArray[np.bool_]
+IntArray = NDArray[np.int64]
+
+#: Below this centre distance (m) the direction of ``p_ij`` is undefined; use ``(1, 0)``.
+COINCIDENT_TOL = 1e-12
+_FALLBACK_DIRECTION = np.array([1.0, 0.0])
+
+
+@dataclass(frozen=True)
+class Cone:
+    """Collision cone of one or many host/neighbour pairs (shapes broadcast over ``...``).
+
+    Attributes:
+        n1, n2: outward unit normals of the two cone edges, (..., 2).
+        t1, t2: unit tangent (edge) directions, ``t1`` clockwise and ``t2`` counter-clockwise of
+            ``direction``, (..., 2).
+        distance: centre distance ``|p_ij|`` (m), (...).
+        overlap: ``|p_ij| <= r`` (discs touch or overlap), (...) bool.
+        direction: unit ``p_ij``, fallback ``(1, 0)`` when ``|p_ij| < 1e-12``, (..., 2).
+    """
+
+    n1: FloatArray
+    n2: FloatArray
+    t1: FloatArray
+    t2: FloatArray
+    distance: FloatArray
+    overlap: BoolArray
+    direction: FloatArray
+
+
+def _dot(a: FloatArray, b: FloatArray) -> FloatArray:
+    """Inner product over the last axis (broadcasting)."""
+    return np.sum(a * b, axis=-1)
+
+
+def _cross(a: FloatArray, b: FloatArray) -> FloatArray:
+    """Planar cross product ``a_x b_y - a_y b_x`` over the last axis (broadcasting)."""
+    return a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
+
+
+def _as_vec(x: ArrayLike, name: str) -> FloatArray:
+    arr = np.asarray(x, dtype=float)
+    if arr.ndim == 0 or arr.shape[-1] != 2:
+        raise ValueError(f"{name} must have shape (..., 2), got {arr.shape}")
+    return arr
+
+
+def _as_radius(r: ArrayLike) -> FloatArray:
+    arr = np.asarray(r, dtype=float)
+    if np.any(arr < 0):
+        bad = [float(x) for x in arr[arr < 0].ravel()[:5]]
+        raise ValueError(f"combined radius r must be >= 0, got {bad!r}")
+    return arr
+
+
+def _direction(p: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """Return ``(|p|, unit p)`` with the fixed fallback direction for ``|p| < 1e-12``."""
+    dist = np.hypot(p[..., 0], p[..., 1])
+    tiny = dist < COINCIDENT_TOL
+    safe = np.where(tiny, 1.0, dist)
+    direction = np.where(tiny[..., None], _FALLBACK_DIRECTION, p / safe[..., None])
+    return dist, direction
+
+
+def collision_cone(p_ij: ArrayLike, r: ArrayLike) -> Cone:
+    """Collision cone of relative position ``p_ij`` (..., 2) m and combined radius ``r`` (...) m.
+
+    For overlapping or touching discs (``|p_ij| <= r``) the half-angle is clamped to ``pi/2``:
+    ``t1 = R(-pi/2) direction``, ``t2 = R(+pi/2) direction`` and ``n1 = n2 = -direction``.
+    """
+    p = _as_vec(p_ij, "p_ij")
+    rr = _as_radius(r)
+    dist, d = _direction(p)
+    dist, rr = np.broadcast_arrays(dist, rr)
+    overlap = dist <= rr
+    safe = np.where(overlap, 1.0, dist)  # overlap includes dist == 0 whenever r >= 0
+    # sin a = r/|p| in [0, 1); cos a = sqrt((1 - sin a)(1 + sin a)) is scale-free (no overflow
+    # or underflow of |p|^2 - r^2) and accurate near contact.
+    sin_a = np.where(overlap, 1.0, np.minimum(rr / safe, 1.0))
+    cos_a = np.sqrt(np.maximum((1.0 - sin_a) * (1.0 + sin_a), 0.0))
+    dx, dy = d[..., 0], d[..., 1]
+    t1 = np.stack([cos_a * dx + sin_a * dy, -sin_a * dx + cos_a * dy], axis=-1)  # R(-a) d
+    t2 = np.stack([cos_a * dx - sin_a * dy, sin_a * dx + cos_a * dy], axis=-1)  # R(+a) d
+    t1 = t1 / np.linalg.norm(t1, axis=-1, keepdims=True)  # norms are 1 up to rounding
+    t2 = t2 / np.linalg.norm(t2, axis=-1, keepdims=True)
+    n1 = np.stack([t1[..., 1], -t1[..., 0]], axis=-1)  # R(-pi/2) t1
+    n2 = np.stack([-t2[..., 1], t2[..., 0]], axis=-1)  # R(+pi/2) t2
+    # Make the overlap rows exactly -direction (they are already, up to rounding).
+    sep = np.broadcast_to(-d, n1.shape)
+    n1 = np.where(overlap[..., None], sep, n1)
+    n2 = np.where(overlap[..., None], sep, n2)
+    d = np.broadcast_to(d, n1.shape).copy()
+    return Cone(n1=n1, n2=n2, t1=t1, t2=t2, distance=dist.copy(), overlap=overlap, direction=d)
+
+
+def in_cone(v_ij: ArrayLike, p_ij: ArrayLike, r: ArrayLike) -> BoolArray:
+    """Whether relative velocity ``v_ij`` (..., 2) m/s is in the collision cone, (...) bool.
+
+    Non-overlapping discs: ``N1 . v_ij <= 0 and N2 . v_ij <= 0`` (closed cone), i.e. the ray
+    ``{lambda v_ij, lambda >= 0}`` meets the closed disc of radius ``r`` at ``p_ij``. The
+    half-plane test alone would report ``v_ij = 0`` (the apex) as inside; here exactly zero
+    relative velocity is *outside* ("no collision course": the gap never closes).
+
+    Overlapping or touching discs (``|p_ij| <= r``): "in cone" means not strictly separating,
+    ``-direction . v_ij <= 0``; this includes ``v_ij = 0`` (the discs stay in contact), which
+    agrees with :func:`ray_hits_disc`.
+    """
+    v = _as_vec(v_ij, "v_ij")
+    cone = collision_cone(p_ij, r)
+    inside = (_dot(cone.n1, v) <= 0.0) & (_dot(cone.n2, v) <= 0.0)
+    zero = np.all(v == 0.0, axis=-1)
+    return inside & ~(zero & ~cone.overlap)
+
+
+def ray_hits_disc(v_ij: ArrayLike, p_ij: ArrayLike, r: ArrayLike) -> BoolArray:
+    """Independent ray/disc test: does ``{lambda v_ij, lambda >= 0}`` meet the closed disc?
+
+    Solves ``|lambda v - p|^2 = r^2``, i.e. ``|v|^2 lambda^2 - 2 (p.v) lambda + |p|^2 - r^2 = 0``,
+    and checks for a real root with ``lambda >= 0``. Shapes as :func:`in_cone`, (...) bool.
+    Zero ``v_ij`` gives False unless the discs already overlap/touch (then True, ``lambda = 0``).
+    """
+    v = _as_vec(v_ij, "v_ij")
+    p = _as_vec(p_ij, "p_ij")
+    rr = _as_radius(r)
+    a = _dot(v, v)
+    b = _dot(p, v)  # half of -linear coefficient
+    c = _dot(p, p) - rr**2
+    overlap = c <= 0.0
+    disc = b * b - a * c
+    # For c > 0 both roots share the sign of b (their product c / a > 0), so b > 0 is needed.
+    hit = (a > 0.0) & (disc >= 0.0) & (b > 0.0)
+    return overlap | hit
+
+
+def kappa(normals: ArrayLike, cov: ArrayLike, delta: ArrayLike) -> FloatArray:
+    """Chance-constraint margin ``kappa = sqrt(2 n'Sn) erfinv(1 - 2 delta)``, shape (...).
+
+    For ``v ~ N(m, S)``, ``Pr(n . v <= 0) <= delta  <=>  n . m >= kappa`` (paper Lemma 1);
+    equivalently ``kappa = Phi^-1(1 - delta) sqrt(n'Sn)`` in m/s.
+
+    Correction 1 (DESIGN.md): the authors' code uses ``erf`` here; the correct inverse is
+    ``erfinv``. It is evaluated as ``erfcinv(2 delta)``, which equals ``erfinv(1 - 2 delta)``
+    exactly but does not round to ``inf`` for tiny ``delta`` (``1 - 2e-18 == 1.0``).
+
+    Args:
+        normals: unit normals ``n`` (..., 2).
+        cov: covariance ``S`` of the relative velocity (..., 2, 2), (m/s)^2, broadcastable.
+        delta: risk level(s) in the open interval (0, 1), scalar or broadcastable to (...).
+            ``delta > 0.5`` gives a negative (relaxing) margin.
+
+    Raises:
+        ValueError: if any ``delta`` is not in (0, 1) (the message names the bad value).
+    """
+    n = _as_vec(normals, "normals")
+    s = np.asarray(cov, dtype=float)
+    if s.ndim < 2 or s.shape[-2:] != (2, 2):
+        raise ValueError(f"cov must have shape (..., 2, 2), got {s.shape}")
+    d = np.asarray(delta, dtype=float)
+    bad = ~((d > 0.0) & (d < 1.0))  # also catches NaN
+    if np.any(bad):
+        got = float(d) if d.ndim == 0 else [float(x) for x in d[bad].ravel()[:5]]
+        raise ValueError(f"delta must lie in the open interval (0, 1), got {got!r}")
+    q = np.sum(n[..., :, None] * s * n[..., None, :], axis=(-2, -1))
+    q = np.maximum(q, 0.0)  # rounding can make n'Sn slightly negative
+    return np.sqrt(2.0 * q) * erfcinv(2.0 * d)
+
+
+def choose_side(v_ij: ArrayLike, p_ij: ArrayLike, r: ArrayLike, eps: float = 1e-9) -> IntArray:
+    """One-sided mode's side rule (ORCA's sign rule), int array (...) in {1, 2}.
+
+    With ``s = p_x v_y - p_y v_x``: ``s > eps |p||v|`` means ``v_ij`` is rotated counter-clockwise
+    from ``p_ij`` (toward ``T2``) -> side 2; ``s < -eps |p||v|`` -> side 1. Otherwise (head-on,
+    moving straight apart, or zero relative velocity) the fixed tie-break "pass on the right"
+    returns 1: the relative velocity turns clockwise and the host keeps the neighbour on its left.
+
+    For non-overlapping discs the chosen normal maximises the margin: ``N_side . v_ij =
+    max(N1 . v_ij, N2 . v_ij)`` (``N2.v - N1.v = 2 |v| cos a sin(theta)``), so a ``v_ij`` outside
+    the cone is already strictly feasible for its side. The rule is consistent between the two
+    agents of a pair: ``s`` is invariant under ``(p, v) -> (-p, -v)`` and ``N_k(-p) = -N_k(p)``,
+    so the neighbour picks the same index and imposes the *same* half-plane on ``v_ij``; in a
+    symmetric head-on encounter both pass on their right. ``r`` does not affect the choice; it is
+    accepted for a uniform signature. ``eps`` is a relative tolerance.
+    """
+    v = _as_vec(v_ij, "v_ij")
+    p = _as_vec(p_ij, "p_ij")
+    _as_radius(r)
+    s = _cross(p, v)
+    tol = eps * np.hypot(p[..., 0], p[..., 1]) * np.hypot(v[..., 0], v[..., 1])
+    shape = np.broadcast_shapes(s.shape, np.shape(r))
+    return np.broadcast_to(np.where(s > tol, 2, 1).astype(np.int64), shape).copy()
+
+
+def side_normal(cone: Cone, side: ArrayLike) -> FloatArray:
+    """Normal of the chosen side: ``cone.n1`` where ``side == 1`` else ``cone.n2``, (..., 2)."""
+    sd = np.asarray(side)
+    if not np.all((sd == 1) | (sd == 2)):
+        raise ValueError(f"side must be 1 or 2, got {np.unique(sd)}")
+    return np.where((sd == 1)[..., None], cone.n1, cone.n2)
+
+
+def pairwise_distances(positions: ArrayLike) -> FloatArray:
+    """Centre distances (m) between agents at ``positions`` (..., n, 2); (..., n, n), diag +inf."""
+    pos = _as_vec(positions, "positions")
+    diff = pos[..., None, :, :] - pos[..., :, None, :]
+    dist = np.hypot(diff[..., 0], diff[..., 1])
+    n = pos.shape[-2]
+    dist[..., np.arange(n), np.arange(n)] = np.inf
+    return dist
+
+
+def clearance(positions: ArrayLike, radii: ArrayLike) -> FloatArray:
+    """Surface gaps ``|p_i - p_j| - r_i - r_j`` (m), (..., n, n), diagonal +inf; < 0 = collision.
+
+    ``positions`` (..., n, 2), ``radii`` (..., n) or scalar.
+    """
+    dist = pairwise_distances(positions)
+    rad = np.broadcast_to(np.asarray(radii, dtype=float), dist.shape[:-1])
+    return dist - rad[..., :, None] - rad[..., None, :]
+
+
+def velocity_constraint(
+    p_ij: ArrayLike,
+    v_j: ArrayLike,
+    r: ArrayLike,
+    cov: ArrayLike,
+    delta: ArrayLike,
+    mode: Literal["one-sided", "paper"] = "one-sided",
+    v_i_prev: ArrayLike | None = None,
+) -> tuple[FloatArray, FloatArray]:
+    """Linear chance constraints on the host velocity: ``normals . v_i >= rhs`` for every row.
+
+    Each row is ``N . v_i >= N . v_j + kappa(N, cov, delta)``, i.e. ``N . v_ij >= kappa``, which
+    makes ``Pr(N . v_ij <= 0) <= delta`` for Gaussian ``v_ij`` with covariance ``cov``.
+
+    Modes:
+        ``"paper"`` (S = 2): both rows, N1 and N2 -- the paper's literal Problem 2. Requiring
+        both is the intersection of the half-planes, which forces ``v_ij`` into the inverted
+        cone (agents must move apart) and is infeasible for agents closing in on each other
+        unless softened (correction 2, DESIGN.md).
+        ``"one-sided"`` (S = 1): the single row of the side picked by :func:`choose_side` on
+        ``v_ij = v_i_prev - v_j`` (the previous plan's relative velocity). Because the cone is
+        ``{N1.v <= 0} & {N2.v <= 0}``, the event ``{v_ij in cone}`` is contained in
+        ``{N_side . v_ij <= 0}``, hence ``Pr(v_ij in cone) <= Pr(N_side . v_ij <= 0) <= delta``
+        with no product-of-deltas assumption.
+
+    For overlapping/touching discs every row is the separation row ``N = -direction``.
+
+    Args:
+        p_ij: relative position (..., 2) m. v_j: neighbour velocity (..., 2) m/s.
+        r: combined radius (...) m. cov: covariance of ``v_ij`` (..., 2, 2) (m/s)^2 (the caller
+            picks relative covariance, correction 3, or the paper's host-only one).
+        delta: risk level(s) in (0, 1), scalar or (...). v_i_prev: host velocity of the previous
+            plan (..., 2) m/s; required for ``"one-sided"``.
+
+    Returns:
+        ``(normals (..., S, 2), rhs (..., S))``.
+    """
+    cone = collision_cone(p_ij, r)
+    vj = _as_vec(v_j, "v_j")
+    if mode == "paper":
+        normals = np.stack([cone.n1, cone.n2], axis=-2)
+    elif mode == "one-sided":
+        if v_i_prev is None:
+            raise ValueError('mode="one-sided" requires v_i_prev (previous-plan host velocity)')
+        v_rel = _as_vec(v_i_prev, "v_i_prev") - vj
+        side = choose_side(v_rel, p_ij, r)
+        normals = side_normal(cone, side)[..., None, :]
+    else:
+        raise ValueError(f'mode must be "one-sided" or "paper", got {mode!r}')
+    s = np.asarray(cov, dtype=float)[..., None, :, :]
+    d = np.asarray(delta, dtype=float)
+    d = d[..., None] if d.ndim else d
+    k = kappa(normals, s, d)
+    rhs = _dot(normals, vj[..., None, :]) + k
+    normals, rhs = np.broadcast_arrays(normals, rhs[..., None])
+    return normals.copy(), rhs[..., 0].copy()

@@ -1,0 +1,164 @@
+"""Episode metrics, computed from the true state (never from what agents measured).
+
+A collision is a centre distance below r_i + r_j between two agents or between an agent and an
+obstacle (DESIGN.md s.6); obstacle-obstacle contacts do not count. An agent has reached its
+goal when its centre is within the goal tolerance; its time to goal is the first such time.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from vo_env.geometry import pairwise_distances
+from vo_env.sensing import BRUTE_FORCE_MAX
+
+#: For teams larger than BRUTE_FORCE_MAX, clearances are computed exactly only for pairs
+#: closer than this many metres beyond the sum of the two largest radii (larger ones are
+#: irrelevant to safety); ``min_clearance`` saturates at this value.
+CLEARANCE_HORIZON = 1.0
+
+
+def close_pairs(
+    positions: np.ndarray, radii: np.ndarray, n_agents: int, margin: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
+    """Pairs (i < j, i an agent) whose clearance is below ``margin``, and the smallest distance.
+
+    Args:
+        positions: (E, 2) entity positions, agents first (m). radii: (E,) m.
+        n_agents: entities ``0..n_agents-1`` are agents, the rest obstacles.
+
+    Returns:
+        (i, j, centre_distance, min_distance): the pairs with d - r_i - r_j < margin, and the
+        smallest centre distance over all agent-agent and agent-obstacle pairs (exact).
+    """
+    n_entities = len(positions)
+    if n_entities <= BRUTE_FORCE_MAX:
+        d = pairwise_distances(positions)
+        d[n_agents:, n_agents:] = np.inf
+        clear = d - radii[:, None] - radii[None, :]
+        mask = np.triu(clear < margin, k=1)
+        i, j = np.nonzero(mask)
+        return i, j, d[i, j], float(d.min()) if n_entities > 1 else np.inf
+    tree = cKDTree(positions)
+    nearest, _ = tree.query(positions[:n_agents], k=2)
+    min_distance = float(nearest[:, 1].min())
+    pairs = tree.query_pairs(r=2.0 * float(radii.max()) + margin, output_type="ndarray")
+    if len(pairs) == 0:
+        empty = np.zeros(0, dtype=np.intp)
+        return empty, empty, np.zeros(0), min_distance
+    i, j = pairs.min(axis=1), pairs.max(axis=1)
+    keep = i < n_agents
+    i, j = i[keep], j[keep]
+    d = np.linalg.norm(positions[i] - positions[j], axis=1)
+    keep = d - radii[i] - radii[j] < margin
+    return i[keep], j[keep], d[keep], min_distance
+
+
+@dataclass
+class EpisodeStats:
+    """Accumulates the per-episode safety and performance metrics, step by step.
+
+    Call :meth:`update` after every step (and once at reset) with the true state.
+    """
+
+    n_agents: int
+    radii: np.ndarray
+    dt: float
+    goal_tolerance: float
+    steps: int = 0
+    collision_events: int = 0  # number of pair-collision onsets
+    collision_steps: int = 0  # steps with at least one collision
+    min_distance: float = np.inf  # smallest centre distance (m)
+    min_clearance: float = np.inf  # smallest distance - r_i - r_j (m)
+    time_to_goal: np.ndarray = field(default=None)  # type: ignore[assignment]
+    path_length: np.ndarray = field(default=None)  # type: ignore[assignment]
+    effort: np.ndarray = field(default=None)  # type: ignore[assignment]
+    colliding_agents: np.ndarray = field(default=None)  # type: ignore[assignment]
+    _in_contact: set = field(default_factory=set)
+    _last_pos: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        self.radii = np.asarray(self.radii, float)
+        self.time_to_goal = np.full(self.n_agents, np.nan)
+        self.path_length = np.zeros(self.n_agents)
+        self.effort = np.zeros(self.n_agents)
+        self.colliding_agents = np.zeros(self.n_agents, dtype=bool)
+
+    def update(
+        self,
+        positions: np.ndarray,
+        goals: np.ndarray,
+        actions: np.ndarray | None = None,
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Record one time step.
+
+        Args:
+            positions: (E, 2) true positions of all entities, agents first (m).
+            goals: (n, 2) goal positions (m).
+            actions: (n, 2) applied accelerations of this step (m/s^2), None at reset.
+
+        Returns:
+            (collided, nearest_clearance): (n,) bool, agents in collision now, and (n,) each
+            agent's smallest clearance to any other entity (capped at CLEARANCE_HORIZON).
+        """
+        n = self.n_agents
+        margin = CLEARANCE_HORIZON
+        i, j, d, dmin = close_pairs(positions, self.radii, n, margin)
+        clear = d - self.radii[i] - self.radii[j]
+        nearest = np.full(n, margin)
+        np.minimum.at(nearest, i, clear)
+        agent_j = j < n
+        np.minimum.at(nearest, j[agent_j], clear[agent_j])
+        contact = clear < 0.0
+        collided = np.zeros(n, dtype=bool)
+        collided[i[contact]] = True
+        collided[j[contact & agent_j]] = True
+        pairs_now = set(zip(i[contact].tolist(), j[contact].tolist(), strict=True))
+        self.collision_events += len(pairs_now - self._in_contact)
+        self._in_contact = pairs_now
+        self.collision_steps += bool(pairs_now)
+        self.colliding_agents |= collided
+        self.min_distance = min(self.min_distance, dmin)
+        self.min_clearance = min(self.min_clearance, float(clear.min()) if len(d) else margin)
+        agent_pos = positions[:n]
+        if self._last_pos is not None:
+            self.path_length += np.linalg.norm(agent_pos - self._last_pos, axis=1)
+            self.steps += 1
+        if actions is not None:
+            self.effort += np.einsum("ij,ij->i", actions, actions) * self.dt
+        self._last_pos = agent_pos.copy()
+        at_goal = np.linalg.norm(agent_pos - goals, axis=1) <= self.goal_tolerance
+        first = at_goal & np.isnan(self.time_to_goal)
+        self.time_to_goal[first] = self.steps * self.dt
+        self._at_goal = at_goal
+        return collided, nearest
+
+    def summary(self) -> dict:
+        """Plain-JSON dict of this episode's metrics."""
+        ttg = self.time_to_goal
+        reached_ever = ~np.isnan(ttg)
+        at_goal = getattr(self, "_at_goal", np.zeros(self.n_agents, bool))
+        return {
+            "steps": self.steps,
+            "duration": self.steps * self.dt,
+            "success": self.collision_events == 0,
+            "goal_reached": bool(at_goal.all()),
+            "agents_at_goal": int(at_goal.sum()),
+            "collisions": self.collision_events,
+            "collision_steps": self.collision_steps,
+            "agents_in_collision": int(self.colliding_agents.sum()),
+            "min_distance": _finite_or_none(self.min_distance),
+            "min_clearance": _finite_or_none(self.min_clearance),
+            "time_to_goal": [None if np.isnan(t) else float(t) for t in ttg],
+            "mean_time_to_goal": float(ttg[reached_ever].mean()) if reached_ever.any() else None,
+            "max_time_to_goal": float(ttg.max()) if reached_ever.all() else None,
+            "path_length": [float(x) for x in self.path_length],
+            "effort": [float(x) for x in self.effort],
+        }
+
+
+def _finite_or_none(x: float) -> float | None:
+    return float(x) if np.isfinite(x) else None
