@@ -69,7 +69,8 @@ Infos (``infos[agent]``): everything a planner needs, from measurements only
     reference states for steps t..t+H (H = ``reference_horizon``, default 25); ``step``,
     ``time`` (s), ``dt`` (s); ``neighbors``: ``ids`` (M,) entity ids (agents ``0..n-1``, obstacles
     ``n..``), ``states`` (M, 4) measured [p, v], ``radii`` (M,), ``is_agent`` (M,) for the
-    up-to ``max_neighbors`` (default 10) closest entities within ``sensing_radius``; and the
+    up-to ``max_neighbors`` (default 10) closest entities within ``sensing_radius``, and ``active``
+    (M,), True for agents still acting (False for obstacles and finished agents); and the
     per-step safety facts from the true state: ``collision`` (bool), ``clearance`` (m, to the
     nearest entity, capped at 1 m), ``goal_reached`` (bool). When the last agent finishes,
     ``episode`` holds the episode's metrics (see ``vo_env.metrics``).
@@ -366,6 +367,7 @@ class VOParallelEnv(ParallelEnv):
         step = world.time_step
         t = step * self.dt
         is_agent = idx < n
+        active = is_agent & self._live[np.where(is_agent, safe_idx, 0)]
         amap = self.agent_name_mapping
         observations, infos = {}, {}
         for a in agents:
@@ -385,6 +387,7 @@ class VOParallelEnv(ParallelEnv):
                     "states": meas[i, m],
                     "radii": nb_radii[i, m],
                     "is_agent": is_agent[i, m],
+                    "active": active[i, m],
                 },
                 "collision": bool(collided[i]),
                 "clearance": float(clearance[i]),

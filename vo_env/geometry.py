@@ -32,6 +32,7 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.special import erfcinv
 
 __all__ = [
+    "truncated_half_plane",
     "Cone",
     "choose_side",
     "clearance",
@@ -321,3 +322,57 @@ def velocity_constraint(
     rhs = _dot(normals, vj[..., None, :]) + k
     normals, rhs = np.broadcast_arrays(normals, rhs[..., None])
     return normals.copy(), rhs[..., 0].copy()
+
+
+def truncated_half_plane(
+    p_ij: ArrayLike,
+    r: ArrayLike,
+    v_ij: ArrayLike,
+    side: ArrayLike,
+    tau: float = np.inf,
+) -> tuple[FloatArray, FloatArray]:
+    """One-sided half-plane ``normal . v_ij >= offset`` excluding the VO truncated at ``tau``.
+
+    The truncated velocity obstacle ``{v : |v t - p_ij| <= r for some 0 < t <= tau}`` (relative
+    velocities that collide within ``tau`` seconds) is the cone of :func:`collision_cone` with its
+    apex region cut off by the disc of radius ``r / tau`` centred at ``p_ij / tau``; it is convex.
+    The half-plane is tangent to it at the boundary part nearest to ``v_ij`` (ORCA's
+    construction): the cut-off disc when ``v_ij`` projects onto it (normal ``(v_ij - p/tau)``
+    normalised, offset ``normal . p / tau + r / tau``), otherwise the leg of the fixed ``side``
+    (normal ``N_side``, offset 0, exactly the paper's one-sided row). With ``tau = inf`` it is
+    always the leg: the paper's untruncated cone. Since the truncated VO lies in
+    ``{normal . v <= offset}``, ``Pr(normal . v_ij <= offset) <= delta`` bounds the probability
+    of a collision course within ``tau``. Overlapping discs get the separation row
+    ``-direction . v_ij >= 0``.
+
+    Args:
+        p_ij: (..., 2) relative position p_j - p_i, m. r: (...) combined radius, m.
+        v_ij: (..., 2) the relative velocity the choice is made for (previous plan), m/s.
+        side: (...) int in {1, 2}, the leg kept over the horizon (:func:`choose_side`).
+        tau: time horizon, s (> 0; ``inf`` for the untruncated cone).
+
+    Returns:
+        ``(normal (..., 2) unit, offset (...) m/s)``.
+    """
+    if not tau > 0:
+        raise ValueError(f"tau must be > 0 (inf for the untruncated cone), got {tau!r}")
+    cone = collision_cone(p_ij, r)
+    leg = side_normal(cone, side)
+    offset = np.zeros(cone.distance.shape)
+    if not np.isfinite(tau):
+        return leg, offset
+    p = _as_vec(p_ij, "p_ij")
+    rr = np.broadcast_to(_as_radius(r), cone.distance.shape)
+    v = _as_vec(v_ij, "v_ij")
+    w = v - p / tau
+    wp = _dot(w, p)
+    w2 = _dot(w, w)
+    on_cap = (wp < 0) & (wp * wp > rr * rr * w2) & ~cone.overlap
+    wn = np.sqrt(w2)
+    safe = wn > COINCIDENT_TOL
+    cap_normal = np.where(
+        (safe & on_cap)[..., None], w / np.where(safe, wn, 1.0)[..., None], -cone.direction
+    )
+    normal = np.where(on_cap[..., None], cap_normal, leg)
+    offset = np.where(on_cap, _dot(cap_normal, p) / tau + rr / tau, 0.0)
+    return normal, offset

@@ -1,0 +1,229 @@
+"""The chance-constrained VO rows, built for a whole team at once (shared by VO-MPC and shield).
+
+Given each host's predicted trajectory and its neighbours' Kalman predictions, every row says::
+
+    normal . v_i^k >= rhs          (host velocity at step k, m/s)
+
+where, for neighbour j at step k, ``normal`` is the outward normal of the (optionally
+time-truncated) collision cone of ``p_ij^k`` with the inflated radius, and
+``rhs = normal . v_j^k + offset + kappa`` (DESIGN.md s.3; :mod:`vo_env.geometry`).
+
+Everything is vectorised over (hosts A, neighbour slots K, steps N); neighbour slots are padded
+and masked, so the cost per agent does not grow with the team size.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from vo_env.geometry import choose_side, collision_cone, kappa, side_normal, truncated_half_plane
+from vo_env.noise import NoiseSpec
+
+MODES = ("one-sided", "paper")
+KAPPA_COVS = ("relative", "paper")
+_FAR = 1e6  # padding slots sit this far away (never constraining)
+
+
+@dataclass
+class NeighborSet:
+    """Padded neighbour predictions of A hosts, K slots each, steps 0..N.
+
+    Attributes:
+        ids: (A, K) entity ids, -1 for empty slots. valid: (A, K) bool.
+        mean: (A, K, N+1, 4) predicted [p, v] (m, m/s). cov: (A, K, N+1, 4, 4) covariances.
+        radii: (A, K) m. active: (A, K) bool, neighbour is an agent that also avoids.
+    """
+
+    ids: np.ndarray
+    valid: np.ndarray
+    mean: np.ndarray
+    cov: np.ndarray
+    radii: np.ndarray
+    active: np.ndarray
+
+    @property
+    def counts(self) -> np.ndarray:
+        return self.valid.sum(axis=1)
+
+
+def gather_neighbors(
+    estimates: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray],
+    hosts: np.ndarray,
+    host_pos: np.ndarray,
+    sensing_radius: float,
+    k_max: int,
+    Fk: np.ndarray,
+    Qk: np.ndarray,
+    radii: np.ndarray,
+    active: np.ndarray,
+) -> NeighborSet:
+    """The ``k_max`` nearest tracked neighbours of each host within ``sensing_radius``.
+
+    Args:
+        estimates: the tracker's ``all_estimates()``: observers (T,), targets (T,), means (T, 4),
+            covs (T, 4, 4), sorted by (observer, target).
+        hosts: (A,) agent ids of the hosts; host_pos: (A, 2) their positions (m).
+        Fk, Qk: (N+1, 4, 4) constant-velocity transition powers and accumulated noise.
+        radii, active: per entity id lookups (E,) of radius (m) and "also avoids".
+    """
+    obs, tgt, means, covs = estimates
+    A, N1 = len(hosts), Fk.shape[0]
+    row_of = np.full(max(int(hosts.max(initial=-1)), int(obs.max(initial=-1))) + 1, -1)
+    row_of[hosts] = np.arange(A)
+    rows = row_of[obs] if len(obs) else np.zeros(0, dtype=int)
+    keep = rows >= 0
+    d = np.full(len(obs), np.inf)
+    d[keep] = np.linalg.norm(means[keep, :2] - host_pos[rows[keep]], axis=1)
+    keep &= d <= sensing_radius
+    sel = np.flatnonzero(keep)
+    order = sel[np.lexsort((d[sel], rows[sel]))]  # by host row, then distance
+    r_sorted = rows[order]
+    starts = np.searchsorted(r_sorted, np.arange(A))
+    rank = np.arange(len(order)) - starts[r_sorted]
+    take = rank < k_max
+    order, r_sorted, rank = order[take], r_sorted[take], rank[take]
+
+    ids = np.full((A, k_max), -1)
+    ids[r_sorted, rank] = tgt[order]
+    valid = ids >= 0
+    mean = np.zeros((A, k_max, N1, 4))
+    cov = np.broadcast_to(np.eye(4), (A, k_max, N1, 4, 4)).copy()
+    if len(order):
+        m0, c0 = means[order], covs[order]
+        mean[r_sorted, rank] = np.einsum("kab,jb->jka", Fk, m0)
+        cov[r_sorted, rank] = np.einsum("kab,jbc,kdc->jkad", Fk, c0, Fk) + Qk[None]
+    # park empty slots far away so the geometry stays finite and never binds
+    mean[~valid, :, 0] = host_pos[np.nonzero(~valid)[0], 0, None] + _FAR
+    safe = np.where(valid, ids, 0)
+    return NeighborSet(
+        ids=ids,
+        valid=valid,
+        mean=mean,
+        cov=cov,
+        radii=np.where(valid, radii[safe], 0.0),
+        active=valid & active[safe],
+    )
+
+
+class VOConstraintBuilder:
+    """Turns host predictions and neighbour predictions into chance-constrained VO rows.
+
+    Args:
+        noise: the planner's noise model (host covariance terms).
+        dt: sampling time, s.
+        delta: risk level per neighbour, step and half-plane, in (0, 1).
+        mode: ``"one-sided"`` or ``"paper"`` (both half-planes).
+        kappa_cov: ``"relative"`` (host + neighbour covariance, correction 3) or ``"paper"``
+            (the host's ``s W_v`` only, the paper's literal kappa).
+        time_horizon: the cones are truncated at this many seconds (``inf``: the paper's cone).
+        safety_margin: added to r_i + r_j, m.
+        position_uncertainty: inflate r_i + r_j by the (1 - delta) quantile of the relative
+            position error along the line of centres.
+        responsibility: share of the correction a host takes toward neighbours that also avoid
+            (1: the paper's full responsibility; 0.5: reciprocal, as in RVO/ORCA).
+    """
+
+    def __init__(
+        self,
+        noise: NoiseSpec,
+        dt: float,
+        delta: float = 0.1,
+        mode: str = "one-sided",
+        kappa_cov: str = "relative",
+        time_horizon: float = np.inf,
+        safety_margin: float = 0.0,
+        position_uncertainty: bool = True,
+        responsibility: float = 1.0,
+    ) -> None:
+        if mode not in MODES:
+            raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
+        if kappa_cov not in KAPPA_COVS:
+            raise ValueError(f"kappa_cov must be one of {KAPPA_COVS}, got {kappa_cov!r}")
+        if not 0.0 < float(delta) < 1.0:
+            raise ValueError(f"delta must be in (0, 1), got {delta!r}")
+        if not time_horizon > 0:
+            raise ValueError(f"time_horizon must be > 0 s (inf: the paper's cone), got {time_horizon!r}")
+        if not np.isfinite(safety_margin) or safety_margin < 0:
+            raise ValueError(f"safety_margin must be >= 0 m, got {safety_margin!r}")
+        if not 0.0 < responsibility <= 1.0:
+            raise ValueError(f"responsibility must be in (0, 1], got {responsibility!r}")
+        self.noise, self.dt = noise, float(dt)
+        self.delta, self.mode, self.kappa_cov = float(delta), mode, kappa_cov
+        self.time_horizon = float(time_horizon)
+        self.safety_margin = float(safety_margin)
+        self.position_uncertainty = bool(position_uncertainty)
+        self.responsibility = float(responsibility)
+        self.rows_per_neighbor = 2 if mode == "paper" else 1
+        step_v = noise.step_covariance(self.dt)[2:, 2:]
+        self._self_v = noise.self_measurement_covariance()[2:, 2:]
+        self._step_v = step_v
+        self._host_pos_cov = noise.self_measurement_covariance()[:2, :2]
+        self._paper_cov = noise.scale * noise.process[2:, 2:]
+        self.sides: np.ndarray = np.zeros((0, 0), dtype=np.int8)
+
+    def reset(self, n_agents: int, n_entities: int) -> None:
+        """Forget the remembered sides (one per host-neighbour pair)."""
+        self.sides = np.zeros((n_agents, n_entities), dtype=np.int8)
+
+    def rows(
+        self, hosts: np.ndarray, host_pred: np.ndarray, radius: np.ndarray, nb: NeighborSet
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """VO rows for steps 1..N.
+
+        Args:
+            hosts: (A,) host agent ids. host_pred: (A, N+1, 4) the host's predicted nominal
+                trajectory (previous plan shifted; step 0 = now). radius: (A,) host radii (m).
+            nb: the hosts' neighbours (:func:`gather_neighbors`), predicted over the same N.
+
+        Returns:
+            ``(normals (A, K, N, S, 2), rhs (A, K, N, S))``; rows of empty slots never bind.
+        """
+        A, K, N1 = nb.mean.shape[:3]
+        N = N1 - 1
+        p_ij = nb.mean[:, :, 1:, :2] - host_pred[:, None, 1:, :2]  # (A, K, N, 2)
+        v_j = nb.mean[:, :, 1:, 2:]
+        r = radius[:, None] + nb.radii + self.safety_margin  # (A, K)
+        if self.position_uncertainty:
+            p0 = p_ij[:, :, 0]
+            dirn = p0 / np.maximum(np.linalg.norm(p0, axis=-1, keepdims=True), 1e-12)
+            r = r + kappa(dirn, self._host_pos_cov + nb.cov[:, :, 0, :2, :2], self.delta)
+        r = np.broadcast_to(r[:, :, None], (A, K, N))
+        if self.kappa_cov == "relative":
+            host_v = self._self_v + np.arange(1, N + 1)[:, None, None] * self._step_v  # (N, 2, 2)
+            S = host_v[None, None] + nb.cov[:, :, 1:, 2:, 2:]
+        else:
+            S = np.broadcast_to(self._paper_cov, (A, K, N, 2, 2))
+        v_rel = host_pred[:, None, 1:, 2:] - v_j  # the previous plan's relative velocities
+        if self.mode == "one-sided":
+            side = self._sides(hosts, nb, v_rel[:, :, 0], p_ij[:, :, 0], r[:, :, 0])
+            normal, offset = truncated_half_plane(p_ij, r, v_rel, np.broadcast_to(side[..., None], (A, K, N)),
+                                                  self.time_horizon)  # fmt: skip
+            normals, offsets = normal[..., None, :], offset[..., None]
+        else:
+            cone = collision_cone(p_ij, r)
+            normals, offsets = np.stack([cone.n1, cone.n2], axis=-2), 0.0
+        kap = kappa(normals, S[..., None, :, :], self.delta)
+        rhs = np.einsum("aknsd,aknd->akns", normals, v_j) + offsets + kap
+        if self.responsibility < 1.0:
+            # reciprocal sharing with neighbours that also avoid: the host moves its velocity by
+            # its share of the deficit; full responsibility toward obstacles and finished agents
+            current = np.einsum("aknsd,and->akns", normals, host_pred[:, 1:, 2:])
+            shared = current + self.responsibility * (rhs - current)
+            rhs = np.where(nb.active[:, :, None, None], shared, rhs)
+        rhs = np.where(nb.valid[:, :, None, None], rhs, -np.inf)
+        return normals, rhs
+
+    def _sides(self, hosts, nb: NeighborSet, v_rel, p_ij, r) -> np.ndarray:
+        """Side per (host, slot): ORCA's sign rule, kept while the previous plan is on it."""
+        side = choose_side(v_rel, p_ij, r)
+        ids = np.where(nb.valid, nb.ids, 0)
+        prev = self.sides[hosts[:, None], ids]
+        cone = collision_cone(p_ij, r)
+        prev_normal = side_normal(cone, np.where(prev > 0, prev, 1))
+        keep = (prev > 0) & ~cone.overlap & (np.einsum("akd,akd->ak", prev_normal, v_rel) >= 0)
+        side = np.where(keep, prev, side)
+        hv, sv = np.nonzero(nb.valid)
+        self.sides[hosts[hv], nb.ids[hv, sv]] = side[hv, sv]
+        return side

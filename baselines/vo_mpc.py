@@ -1,0 +1,311 @@
+"""The chance-constrained velocity-obstacle MPC of the paper (Problem 2), done right.
+
+Per agent and step, over a horizon of N steps (paper: N = 25, dt = 0.05 s)::
+
+    min  sum_k |x_k - xref_k|_Q^2 + |u_k|_R^2          (Q = diag(10, 10, 1, 1), R = I)
+    s.t. nominal double-integrator dynamics, |v| <= 10 m/s and |u| <= a_max per axis,
+         for each of the K nearest neighbours j within the sensing radius, k = 1..N:
+             N_k . v_i^k >= N_k . v_j^k + kappa_k - s_j          (s_j >= 0, L1 penalty)
+
+The normals N_k are fixed before each solve from the host's previous plan shifted by one step
+and the neighbour's Kalman-filter constant-velocity prediction, so the problem is a convex QP.
+
+Constraint modes (DESIGN.md s.3, correction 2):
+
+* ``"one-sided"`` (default): per neighbour ONE half-plane, on the side the previous plan's
+  relative velocity is already on (ORCA's sign rule; exactly head-on: pass on the right), fixed
+  over the horizon. The collision cone lies in the complement of that half-plane, so
+  Pr(v_ij in cone) <= delta holds per neighbour and step with no product-of-deltas assumption.
+* ``"paper"``: both half-planes, as published (the intersection: the relative velocity must
+  point into the inverted cone, i.e. agents must move apart; frequently infeasible and then
+  softened by the slack).
+
+kappa (correction 1 and 3): ``kappa = Phi^-1(1 - delta) sqrt(N' S N)`` with the erfinv form,
+where ``S`` is, with ``kappa_cov="relative"`` (default), the covariance of the relative velocity:
+the host's predicted velocity covariance at step k (process noise accumulated over k steps, plus
+its own measurement noise) plus the neighbour's predicted covariance from its Kalman filter;
+with ``kappa_cov="paper"``, the paper's literal ``S = s W_v`` (the host's noise only).
+
+A solver failure never crashes and never returns NaN: the agent falls back to its previous plan
+shifted by one step (or brakes, if there is none) and reports ``fallback=True``.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from baselines.estimation import BatchTeamTracker, FilterpyTeamTracker, cv_horizon, cv_process_noise
+from baselines.mpc_qp import CvxpyTrackingQP, DenseTrackingQP, QPData
+from baselines.policy import Policy
+from baselines.vo_constraints import VOConstraintBuilder, gather_neighbors
+from vo_env.noise import NoiseSpec
+
+
+class MPCBase(Policy):
+    """Machinery shared by the VO-MPC and the deterministic MPC.
+
+    Holds the QP solver (built once per episode's dynamics), the neighbour trackers, and each
+    agent's previous plan; subclasses turn neighbour predictions into constraint rows.
+
+    Args:
+        horizon: N, steps. Q, R: weights (4x4, 2x2 or diagonals). v_max: m/s per axis.
+        sensing_radius: only neighbours whose estimated centre is this close count, m.
+        max_neighbors: K, the number of (nearest) neighbours constrained per agent.
+        solver: ``"dense"`` (condensed QP + DAQP, default) or ``"cvxpy"`` (CVXPY + Clarabel).
+        tracker: ``"batch"`` (vectorised KF, default) or ``"filterpy"`` (one filterpy KF each).
+        accel_psd: the Kalman filters' unknown-acceleration spectral density, m^2/s^3.
+        prediction_accel_psd: the same for the open-loop horizon prediction of neighbours.
+        noise: the planner's noise model; default: the environment's (a perfect model).
+        rho: L1 slack penalty weight.
+        slack: ``"step"`` (default), one slack per (neighbour, step), so a row that cannot be
+            met (typically at step 1, where the velocity can change by only a_max dt) is softened
+            alone; or ``"neighbor"``, one slack shared by all of a neighbour's rows.
+    """
+
+    rows_per_neighbor = 1
+
+    def __init__(
+        self,
+        horizon: int = 25,
+        Q: Any = None,
+        R: Any = None,
+        v_max: float = 10.0,
+        sensing_radius: float = 2.0,
+        max_neighbors: int = 8,
+        solver: str = "dense",
+        tracker: str = "batch",
+        accel_psd: float = 1.0,
+        prediction_accel_psd: float = 0.1,
+        noise: NoiseSpec | None = None,
+        rho: float | None = None,
+        slack: str = "step",
+    ) -> None:
+        super().__init__()
+        if slack not in ("step", "neighbor"):
+            raise ValueError(f"slack must be 'step' or 'neighbor', got {slack!r}")
+        self.slack_kind = slack
+        if solver not in ("dense", "cvxpy"):
+            raise ValueError(f"solver must be 'dense' or 'cvxpy', got {solver!r}")
+        if tracker not in ("batch", "filterpy"):
+            raise ValueError(f"tracker must be 'batch' or 'filterpy', got {tracker!r}")
+        for name, value in (("horizon", horizon), ("max_neighbors", max_neighbors)):
+            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
+                raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
+        for name, value in (("sensing_radius", sensing_radius), ("v_max", v_max)):
+            if not np.isfinite(value) or value <= 0:
+                raise ValueError(f"{name} must be a positive number, got {value!r}")
+        self.horizon = int(horizon)
+        self.Q, self.R, self.v_max = Q, R, float(v_max)
+        self.sensing_radius = float(sensing_radius)
+        self.max_neighbors = int(max_neighbors)
+        self.solver_kind, self.tracker_kind = solver, tracker
+        self.accel_psd, self.prediction_accel_psd = float(accel_psd), float(prediction_accel_psd)
+        self.model_noise = noise
+        self.rho = rho
+        self._solver = None
+        self._solver_key: tuple | None = None
+
+    # ------------------------------------------------------------------ episode set-up
+    def reset(self, env, seed: int | None = None) -> None:
+        super().reset(env, seed)
+        self.dt = env.dt
+        self.dynamics = env.dynamics
+        self.noise = self.model_noise if self.model_noise is not None else env.noise
+        self.n_agents = env.scenario.n_agents
+        self.agent_index = env.agent_name_mapping
+        key = (self.solver_kind, self.dt, self.accel_limit, self.horizon, self.max_neighbors, self.slack_kind)
+        if self._solver is None or key != self._solver_key:
+            options = dict(
+                horizon=self.horizon,
+                max_slacks=self.max_neighbors * (self.horizon if self.slack_kind == "step" else 1),
+                max_rows=self.max_neighbors * self.rows_per_neighbor * self.horizon,
+                Q=self.Q,
+                R=self.R,
+                v_max=self.v_max,
+                u_max=self.accel_limit,
+            )
+            if self.rho is not None:
+                options["rho"] = self.rho
+            cls = DenseTrackingQP if self.solver_kind == "dense" else CvxpyTrackingQP
+            self._solver = cls(self.dynamics, **options)
+            self._solver_key = key
+        tracker_cls = BatchTeamTracker if self.tracker_kind == "batch" else FilterpyTeamTracker
+        self.tracker = tracker_cls(self.dt, self.noise, accel_psd=self.accel_psd)
+        q_pred = cv_process_noise(self.dt, self.noise, self.prediction_accel_psd)
+        self._pred_Fk, self._pred_Qk = cv_horizon(self.dt, q_pred, self.horizon)
+        n_entities = env.scenario.n_agents + env.scenario.n_obstacles
+        self._radii = np.zeros(n_entities)
+        self._active = np.zeros(n_entities, dtype=bool)
+        self.plans: dict[int, np.ndarray] = {}  # agent index -> (N+1, 4) previous nominal plan
+        self.inputs: dict[int, np.ndarray] = {}  # agent index -> (N, 2) previous plan's inputs
+
+    # ------------------------------------------------------------------ the step
+    def act(self, observations, infos):
+        agents = list(observations)
+        if not agents:
+            self.last_info = {}
+            return {}
+        N = self.horizon
+        hosts = np.array([self.agent_index[a] for a in agents])
+        x0 = np.array([infos[a]["state"] for a in agents], dtype=float)
+        radius = np.array([infos[a]["radius"] for a in agents], dtype=float)
+        xref = np.stack([_reference_window(infos[a]["reference"], N, self.dt) for a in agents])
+        self._track(agents, hosts, infos)
+        host = self._host_predictions(hosts, x0)
+        nb = gather_neighbors(self.tracker.all_estimates(), hosts, x0[:, :2], self.sensing_radius,
+                              self.max_neighbors, self._pred_Fk, self._pred_Qk, self._radii,
+                              self._active)  # fmt: skip
+        G, h, valid = self._rows(hosts, host, radius, nb)  # (A, K, N, S, 4), (A, K, N, S), (A, K)
+        S = G.shape[3]
+        step = np.broadcast_to(np.arange(1, N + 1)[None, :, None], (self.max_neighbors, N, S))
+        if self.slack_kind == "step":  # one slack per (neighbour slot, step)
+            slack = np.broadcast_to((np.arange(self.max_neighbors)[:, None] * N + np.arange(N))[:, :, None],
+                                    step.shape)  # fmt: skip
+        else:  # one slack per neighbour slot, shared by its rows over the horizon
+            slack = np.broadcast_to(np.arange(self.max_neighbors)[:, None, None], step.shape)
+        batch = []
+        for row, i in enumerate(hosts.tolist()):
+            m = valid[row]
+            batch.append(self._pack(x0[row], xref[row], G[row, m].reshape(-1, 4), h[row, m].reshape(-1),
+                                    step[m].reshape(-1), slack[m].reshape(-1), i))  # fmt: skip
+        solutions = self._solver.solve_batch(batch)
+
+        actions, info = {}, {}
+        counts = valid.sum(axis=1)
+        for row, a in enumerate(agents):
+            i = int(hosts[row])
+            sol = solutions[row]
+            fallback = not sol.ok
+            if fallback:
+                u = self._fallback(i, x0[row])
+                self.plans.pop(i, None)
+                self.inputs.pop(i, None)
+            else:
+                u = sol.u[0]
+                self.plans[i] = sol.x
+                self.inputs[i] = sol.u
+            actions[a] = self.clip(np.asarray(u, dtype=float))
+            info[a] = {
+                "solve_ms": 1e3 * sol.solve_time,
+                "status": sol.status,
+                "fallback": fallback,
+                "slack": float(sol.slack.max()) if sol.slack.size else 0.0,
+                "neighbors": int(counts[row]),
+            }
+        self.last_info = info
+        return actions
+
+    # ------------------------------------------------------------------ pieces
+    def _track(self, agents: list[str], hosts: np.ndarray, infos: dict) -> None:
+        """Feed this step's measurements to the Kalman filters; remember radii and activity."""
+        ids = [infos[a]["neighbors"]["ids"] for a in agents]
+        counts = [len(x) for x in ids]
+        observers = np.repeat(hosts, counts)
+        targets = np.concatenate(ids) if ids else np.zeros(0, int)
+        z = np.concatenate([infos[a]["neighbors"]["states"] for a in agents]).reshape(-1, 4)
+        self.tracker.update(observers, targets.astype(int), z)
+        if len(targets):
+            self._radii[targets] = np.concatenate([infos[a]["neighbors"]["radii"] for a in agents])
+            nbs = [infos[a]["neighbors"] for a in agents]
+            self._active[targets] = np.concatenate([nb.get("active", nb["is_agent"]) for nb in nbs])
+
+    def _host_predictions(self, hosts: np.ndarray, x0: np.ndarray) -> np.ndarray:
+        """(A, N+1, 4): previous plans shifted by one step and re-anchored at the measured state."""
+        N = self.horizon
+        host = np.empty((len(hosts), N + 1, 4))
+        for row, i in enumerate(hosts.tolist()):
+            plan = self.plans.get(i)
+            if plan is None:
+                host[row] = _coast(x0[row], N, self.dt)
+            else:
+                host[row, :N] = plan[1:]
+                host[row, N] = _coast(plan[-1], 1, self.dt)[1]
+                host[row, :, :2] += x0[row, :2] - host[row, 0, :2]
+                host[row, 0] = x0[row]
+        return host
+
+    def _rows(self, hosts, host, radius, nb):
+        """Constraint rows ``G . x_k >= h``: (A, K, N, S, 4), (A, K, N, S) and the slot mask."""
+        raise NotImplementedError
+
+    def _fallback(self, i: int, x0: np.ndarray) -> np.ndarray:
+        """Previous plan shifted by one step, else brake to a stop."""
+        u_prev = self.inputs.get(i)
+        if u_prev is not None and len(u_prev) > 1:
+            return u_prev[1]
+        return -x0[2:] / self.dt
+
+    def _pack(self, x0, xref, G, h, step, slack, i) -> QPData:
+        u_prev = self.inputs.get(i)
+        warm = None if u_prev is None else np.vstack([u_prev[1:], u_prev[-1:]])
+        return QPData(x0=x0, xref=xref, G=G, h=h, step=step, slack=slack, n_rows=len(h), u_warm=warm)
+
+
+class VOMPC(MPCBase):
+    """The chance-constrained VO-MPC (see the module docstring).
+
+    Args:
+        delta: risk level per neighbour, step and half-plane, in (0, 1) (paper: 0.1).
+        mode: ``"one-sided"`` (default) or ``"paper"``.
+        kappa_cov: ``"relative"`` (default) or ``"paper"``.
+        time_horizon: cones truncated at this many seconds (``inf``: the paper's cone).
+        safety_margin: added to r_i + r_j in the cones, m.
+        position_uncertainty: inflate r_i + r_j by the position-error quantile.
+        responsibility: share of the avoidance taken toward agents that also avoid.
+        **kwargs: see :class:`MPCBase`.
+    """
+
+    name = "vo-mpc"
+
+    def __init__(
+        self,
+        delta: float = 0.1,
+        mode: str = "one-sided",
+        kappa_cov: str = "relative",
+        time_horizon: float = np.inf,
+        safety_margin: float = 0.0,
+        position_uncertainty: bool = True,
+        responsibility: float = 1.0,
+        **kwargs: Any,
+    ) -> None:
+        self._builder_options = dict(delta=delta, mode=mode, kappa_cov=kappa_cov, time_horizon=time_horizon,
+                                     safety_margin=safety_margin, position_uncertainty=position_uncertainty,
+                                     responsibility=responsibility)  # fmt: skip
+        # validate now (clear errors at construction), rebuilt with the env's noise at reset
+        probe = VOConstraintBuilder(NoiseSpec(), 0.05, **self._builder_options)
+        self.rows_per_neighbor = probe.rows_per_neighbor
+        super().__init__(**kwargs)
+        self.delta, self.mode = float(delta), mode
+        if mode == "paper":
+            self.name = "vo-mpc-paper"
+
+    def reset(self, env, seed=None) -> None:
+        super().reset(env, seed)
+        self.builder = VOConstraintBuilder(self.noise, self.dt, **self._builder_options)
+        n_entities = env.scenario.n_agents + env.scenario.n_obstacles
+        self.builder.reset(env.scenario.n_agents, n_entities)
+
+    def _rows(self, hosts, host, radius, nb):
+        normals, rhs = self.builder.rows(hosts, host, radius, nb)
+        G = np.zeros((*normals.shape[:-1], 4))
+        G[..., 2:] = normals
+        return G, rhs, nb.valid
+
+
+def _coast(x: np.ndarray, steps: int, dt: float) -> np.ndarray:
+    """(steps+1, 4) constant-velocity roll-out of state ``x``."""
+    t = np.arange(steps + 1)[:, None] * dt
+    out = np.repeat(x[None], steps + 1, axis=0)
+    out[:, :2] = x[:2] + t * x[2:]
+    return out
+
+
+def _reference_window(reference: np.ndarray, horizon: int, dt: float) -> np.ndarray:
+    """(horizon+1, 4): the env's reference window, extended at its last velocity if too short."""
+    ref = np.asarray(reference, dtype=float)
+    if len(ref) >= horizon + 1:
+        return ref[: horizon + 1]
+    extra = _coast(ref[-1], horizon + 1 - len(ref), dt)[1:]
+    return np.vstack([ref, extra])
