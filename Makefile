@@ -12,7 +12,7 @@ TORCH   ?= torch==2.13.0
 WHEELS  := $(wildcard /opt/wheels)
 PIP     := $(PY) -m pip install --disable-pip-version-check $(if $(WHEELS),--find-links $(WHEELS))
 PYTEST_WORKERS ?= 2
-RUN_POLICY ?= goal
+RUN_POLICY ?= vo-mpc
 
 .PHONY: run test lint bench reproduce compare clean venv
 

@@ -5,7 +5,7 @@ name                policy
 ==================  =======================================================================
 goal                PD tracking of the reference, no avoidance
 vo-mpc              chance-constrained VO-MPC, default (one-sided) constraint mode
-vo-mpc-paper        VO-MPC with the paper's both-half-planes constraints
+vo-mpc-paper        the paper's Problem 2 as published (both half-planes, literal kappa)
 det-mpc             deterministic MPC with position-level separating hyperplanes
 orca                ORCA (pyrvo / RVO2)
 goal+shield         the goal tracker behind the VO safety shield
@@ -29,11 +29,22 @@ def _vo_mpc(**kw):
     return VOMPC(**kw)
 
 
+#: The paper's Problem 2 as published (only erf -> erfinv corrected): both half-planes, the
+#: host-only kappa, the untruncated cone, full responsibility, no radius inflation.
+PAPER_LITERAL = {
+    "mode": "paper",
+    "kappa_cov": "paper",
+    "time_horizon": float("inf"),
+    "safety_margin": 0.0,
+    "position_uncertainty": False,
+    "responsibility": 1.0,
+}
+
+
 def _vo_mpc_paper(**kw):
     from baselines.vo_mpc import VOMPC
 
-    kw.setdefault("mode", "paper")
-    return VOMPC(**kw)
+    return VOMPC(**{**PAPER_LITERAL, **kw})
 
 
 def _det_mpc(**kw):

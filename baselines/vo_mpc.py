@@ -59,9 +59,10 @@ class MPCBase(Policy):
         prediction_accel_psd: the same for the open-loop horizon prediction of neighbours.
         noise: the planner's noise model; default: the environment's (a perfect model).
         rho: L1 slack penalty weight.
-        slack: ``"step"`` (default), one slack per (neighbour, step), so a row that cannot be
-            met (typically at step 1, where the velocity can change by only a_max dt) is softened
-            alone; or ``"neighbor"``, one slack shared by all of a neighbour's rows.
+        separate_slack_steps: the first this many steps of each neighbour get a slack each, the
+            later steps share one. A row that cannot be met (typically at step 1, where the
+            velocity can change by only a_max dt) is then softened alone instead of relaxing the
+            whole horizon; 0 gives one slack per neighbour, horizon - 1 one per (neighbour, step).
     """
 
     rows_per_neighbor = 1
@@ -80,12 +81,12 @@ class MPCBase(Policy):
         prediction_accel_psd: float = 0.1,
         noise: NoiseSpec | None = None,
         rho: float | None = None,
-        slack: str = "step",
+        separate_slack_steps: int = 3,
     ) -> None:
         super().__init__()
-        if slack not in ("step", "neighbor"):
-            raise ValueError(f"slack must be 'step' or 'neighbor', got {slack!r}")
-        self.slack_kind = slack
+        if isinstance(separate_slack_steps, bool) or not isinstance(separate_slack_steps, (int, np.integer)) \
+                or separate_slack_steps < 0:  # fmt: skip
+            raise ValueError(f"separate_slack_steps must be an integer >= 0, got {separate_slack_steps!r}")
         if solver not in ("dense", "cvxpy"):
             raise ValueError(f"solver must be 'dense' or 'cvxpy', got {solver!r}")
         if tracker not in ("batch", "filterpy"):
@@ -97,6 +98,7 @@ class MPCBase(Policy):
             if not np.isfinite(value) or value <= 0:
                 raise ValueError(f"{name} must be a positive number, got {value!r}")
         self.horizon = int(horizon)
+        self.separate_slack_steps = min(int(separate_slack_steps), self.horizon - 1)
         self.Q, self.R, self.v_max = Q, R, float(v_max)
         self.sensing_radius = float(sensing_radius)
         self.max_neighbors = int(max_neighbors)
@@ -115,11 +117,12 @@ class MPCBase(Policy):
         self.noise = self.model_noise if self.model_noise is not None else env.noise
         self.n_agents = env.scenario.n_agents
         self.agent_index = env.agent_name_mapping
-        key = (self.solver_kind, self.dt, self.accel_limit, self.horizon, self.max_neighbors, self.slack_kind)
+        key = (self.solver_kind, self.dt, self.accel_limit, self.horizon, self.max_neighbors,
+               self.separate_slack_steps)  # fmt: skip
         if self._solver is None or key != self._solver_key:
             options = dict(
                 horizon=self.horizon,
-                max_slacks=self.max_neighbors * (self.horizon if self.slack_kind == "step" else 1),
+                max_slacks=self.max_neighbors * (self.separate_slack_steps + 1),
                 max_rows=self.max_neighbors * self.rows_per_neighbor * self.horizon,
                 Q=self.Q,
                 R=self.R,
@@ -128,8 +131,14 @@ class MPCBase(Policy):
             )
             if self.rho is not None:
                 options["rho"] = self.rho
-            cls = DenseTrackingQP if self.solver_kind == "dense" else CvxpyTrackingQP
-            self._solver = cls(self.dynamics, **options)
+            if self.solver_kind == "dense":
+                # DAQP's proximal weight for the softened phase (zero Hessian on the slacks):
+                # eps_prox = 1 solves it ~10x faster than the automatic default, to ~1e-5 in u
+                self._solver = DenseTrackingQP(
+                    self.dynamics, soft_solver_options={"eps_prox": 1.0}, **options
+                )
+            else:
+                self._solver = CvxpyTrackingQP(self.dynamics, **options)
             self._solver_key = key
         tracker_cls = BatchTeamTracker if self.tracker_kind == "batch" else FilterpyTeamTracker
         self.tracker = tracker_cls(self.dt, self.noise, accel_psd=self.accel_psd)
@@ -160,11 +169,9 @@ class MPCBase(Policy):
         G, h, valid = self._rows(hosts, host, radius, nb)  # (A, K, N, S, 4), (A, K, N, S), (A, K)
         S = G.shape[3]
         step = np.broadcast_to(np.arange(1, N + 1)[None, :, None], (self.max_neighbors, N, S))
-        if self.slack_kind == "step":  # one slack per (neighbour slot, step)
-            slack = np.broadcast_to((np.arange(self.max_neighbors)[:, None] * N + np.arange(N))[:, :, None],
-                                    step.shape)  # fmt: skip
-        else:  # one slack per neighbour slot, shared by its rows over the horizon
-            slack = np.broadcast_to(np.arange(self.max_neighbors)[:, None, None], step.shape)
+        per = self.separate_slack_steps + 1  # slacks per neighbour slot
+        own = np.minimum(np.arange(N), self.separate_slack_steps)  # step k-1 -> its slack in the slot
+        slack = np.broadcast_to((np.arange(self.max_neighbors)[:, None] * per + own)[:, :, None], step.shape)
         batch = []
         for row, i in enumerate(hosts.tolist()):
             m = valid[row]
@@ -250,10 +257,12 @@ class VOMPC(MPCBase):
         delta: risk level per neighbour, step and half-plane, in (0, 1) (paper: 0.1).
         mode: ``"one-sided"`` (default) or ``"paper"``.
         kappa_cov: ``"relative"`` (default) or ``"paper"``.
-        time_horizon: cones truncated at this many seconds (``inf``: the paper's cone).
-        safety_margin: added to r_i + r_j in the cones, m.
-        position_uncertainty: inflate r_i + r_j by the position-error quantile.
-        responsibility: share of the avoidance taken toward agents that also avoid.
+        time_horizon: cones truncated at this many seconds (default 1 s; ``inf``: the paper's cone).
+        safety_margin: added to r_i + r_j in the cones, m (default 0.05).
+        position_uncertainty: inflate r_i + r_j by the position-error quantile (default on).
+        responsibility: share of the avoidance taken toward agents that also avoid (default 0.5,
+            reciprocal; 1 is the paper's full responsibility).
+        The defaults were chosen by measurement on the paper's scenario 4 (README).
         **kwargs: see :class:`MPCBase`.
     """
 
@@ -264,10 +273,10 @@ class VOMPC(MPCBase):
         delta: float = 0.1,
         mode: str = "one-sided",
         kappa_cov: str = "relative",
-        time_horizon: float = np.inf,
-        safety_margin: float = 0.0,
+        time_horizon: float = 1.0,
+        safety_margin: float = 0.05,
         position_uncertainty: bool = True,
-        responsibility: float = 1.0,
+        responsibility: float = 0.5,
         **kwargs: Any,
     ) -> None:
         self._builder_options = dict(delta=delta, mode=mode, kappa_cov=kappa_cov, time_horizon=time_horizon,

@@ -1,0 +1,1 @@
+"""Learned policies: Stable-Baselines3 adapters, training-time wrappers and the SB3 policy."""

@@ -1,0 +1,202 @@
+"""Learned-policy plumbing: wrappers, the multi-agent SB3 VecEnv, SB3Policy and scripts/train.py."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import vo_env
+from agents.vec_env import MultiAgentVecEnv
+from agents.wrappers import ScaleActions, ScaleObservations, observation_scale
+from vo_env.scenarios import Scenario
+
+ROOT = Path(__file__).resolve().parents[1]
+SHIPPED = ROOT / "models" / "ppo_circle6.zip"
+
+
+def load_train_script():
+    spec = importlib.util.spec_from_file_location("train_script", ROOT / "scripts" / "train.py")
+    module = importlib.util.module_from_spec(spec)
+    sys.modules["train_script"] = module
+    spec.loader.exec_module(module)
+    return module
+
+
+def early_finish_scenario(max_steps: int = 5) -> Scenario:
+    """agent_0 starts on its goal (finishes at the first step); agent_1 cannot arrive in time."""
+    starts = np.array([[0.0, 0.0], [2.0, 0.0]])
+    goals = np.array([[0.0, 0.0], [-2.0, 3.0]])
+    return Scenario("early", starts, goals, np.full(2, 0.1), max_steps=max_steps)
+
+
+def wrapped(env):
+    return ScaleObservations(ScaleActions(env))
+
+
+# ------------------------------------------------------------------------------ wrappers
+def test_wrappers_scale_actions_and_observations():
+    raw = vo_env.parallel_env("circle", n_agents=3, noise_scale=0.0)
+    env = wrapped(vo_env.parallel_env("circle", n_agents=3, noise_scale=0.0))
+    assert env.action_space("agent_0").high.tolist() == [1.0, 1.0]
+    raw_obs, _ = raw.reset(seed=1)
+    obs, _ = env.reset(seed=1)
+    scale = observation_scale(raw.n_neighbors)
+    np.testing.assert_allclose(obs["agent_0"], raw_obs["agent_0"] / scale, rtol=1e-6)
+    a = {ag: np.array([0.5, -2.0]) for ag in env.agents}  # -2 is clipped to -1
+    raw_step = raw.step({ag: np.array([0.5, -1.0]) * raw.accel_limit for ag in raw.agents})
+    step = env.step(a)
+    np.testing.assert_allclose(step[0]["agent_1"], raw_step[0]["agent_1"] / scale, rtol=1e-6)
+    assert env.accel_limit == raw.accel_limit  # attributes pass through
+
+
+# ------------------------------------------------------------------------------ vec env
+def test_supersuit_black_death_never_ends_episodes():
+    """Why agents/vec_env.py exists: SuperSuit 3.11's black_death_v3 mishandles early finishers."""
+    ss = pytest.importorskip("supersuit")
+    venv = ss.pettingzoo_env_to_vec_env_v1(ss.black_death_v3(vo_env.parallel_env(early_finish_scenario(3))))
+    venv.reset(seed=0)
+    dones = []
+    with pytest.raises(RuntimeError, match="episode is over"):
+        for _ in range(5):
+            _, _, term, trunc, _ = venv.step(np.zeros((2, 2)))
+            dones.append(bool(np.any(term | trunc)))
+    assert not any(dones)  # the finished agent_0 and the truncation were both hidden
+
+
+def test_vec_env_handles_an_agent_finishing_early_and_resets():
+    venv = MultiAgentVecEnv([lambda: wrapped(vo_env.parallel_env(early_finish_scenario(5)))] * 2)
+    assert venv.num_envs == 4 and venv.n_parallel_envs == 2
+    venv.seed(3)
+    first = venv.reset()
+    assert first.shape == (4, 11 + 6 * 4) and np.all(first[:, 10] > 0)
+    zeros = np.zeros((4, 2), dtype=np.float32)
+
+    obs, rew, done, info = venv.step(zeros)  # step 1: agent_0 of both envs is at its goal
+    for s in (0, 2):
+        assert done[s] and info[s]["is_success"] and not info[s]["TimeLimit.truncated"]
+        assert rew[s] > 5.0 and info[s]["episode"]["l"] == 1
+        assert np.all(obs[s] == 0) and np.all(info[s]["terminal_observation"][10] > 0)
+    assert not done[1] and not done[3] and np.all(obs[[1, 3], 10] > 0)
+
+    for _ in range(3):  # steps 2..4: the finished slots are padding, their actions ignored
+        obs, rew, done, info = venv.step(np.ones((4, 2), dtype=np.float32))
+        assert done[0] and info[0]["padding"] and rew[0] == 0.0 and np.all(obs[0] == 0)
+        assert not done[1] and "terminal_observation" not in info[1]
+
+    obs, rew, done, info = venv.step(zeros)  # step 5: agent_1 truncated -> whole env resets
+    assert done[1] and info[1]["TimeLimit.truncated"] and not info[1]["is_success"]
+    assert info[1]["episode"]["l"] == 5
+    np.testing.assert_allclose(obs[0, :11], first[0, :11], atol=1e-5)  # back at the start (own state exact)
+    assert np.all(obs[:, 10] > 0)  # every slot holds a real first observation again
+
+    obs, rew, done, info = venv.step(zeros)  # the new episode behaves like the first
+    assert done[0] and info[0]["is_success"] and info[0]["episode"]["l"] == 1 and not done[1]
+    venv.close()
+
+
+def test_vec_env_is_repeatable_under_seed():
+    def run(seed: int) -> np.ndarray:
+        venv = MultiAgentVecEnv([lambda: wrapped(vo_env.parallel_env("circle", n_agents=3))])
+        venv.seed(seed)
+        out = [venv.reset()]
+        for _ in range(3):
+            out.append(venv.step(np.full((3, 2), 0.3, dtype=np.float32))[0])
+        return np.array(out)
+
+    np.testing.assert_array_equal(run(5), run(5))
+    assert not np.array_equal(run(5), run(6))
+
+
+# ------------------------------------------------------------------------------ train.py
+def test_same_seed_same_first_rollout(tmp_path):
+    train = load_train_script()
+
+    def first_rollout(seed: int) -> tuple[np.ndarray, np.ndarray]:
+        args = train.Args(seed=seed, n_agents=3, n_envs=1, n_steps=16, batch_size=48, n_epochs=1,
+                          total_timesteps=48, eval_every=0, eval_episodes=0, checkpoint_every=0,
+                          progress=False, out=str(tmp_path / f"s{seed}"))  # fmt: skip
+        model = train.make_model(args, train.make_vec_env(args))
+        model.learn(args.total_timesteps)
+        buf = model.rollout_buffer
+        return buf.actions.copy(), buf.observations.copy()
+
+    a1, o1 = first_rollout(0)
+    a2, o2 = first_rollout(0)
+    np.testing.assert_array_equal(a1, a2)
+    np.testing.assert_array_equal(o1, o2)
+    a3, _ = first_rollout(1)
+    assert not np.array_equal(a1, a3)
+
+
+def test_shield_option_fails_clearly_without_the_shield(monkeypatch):
+    train = load_train_script()
+    monkeypatch.setitem(sys.modules, "baselines.shield", None)  # import now raises ImportError
+    with pytest.raises(SystemExit, match=r"--shield needs baselines\.shield"):
+        train.shield_wrapper()
+
+
+def test_shield_sits_in_the_training_loop():
+    pytest.importorskip("baselines.shield")
+    train = load_train_script()
+    args = train.Args(n_agents=3, n_envs=1, progress=False, out="unused")
+    venv = train.make_vec_env(args, train.shield_wrapper())
+    venv.seed(0)
+    venv.reset()
+    _, _, done, info = venv.step(np.zeros((3, 2), dtype=np.float32))
+    assert not done.any() and all("shield" in i for i in info)  # telemetry reaches SB3's infos
+
+
+def test_train_script_end_to_end_then_evaluate(tmp_path):
+    out = tmp_path / "run"
+    cmd = [sys.executable, str(ROOT / "scripts" / "train.py"), "--total-timesteps", "256", "--n-envs", "1",
+           "--n-steps", "64", "--batch-size", "64", "--n-epochs", "1", "--eval-every", "0",
+           "--eval-episodes", "1", "--max-steps", "40", "--no-progress", "--out", str(out)]  # fmt: skip
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=120, cwd=ROOT)
+    assert proc.returncode == 0, proc.stderr
+    record = json.loads((out / "train.json").read_text())
+    assert record["timesteps"] >= 256 and record["args"]["seed"] == 0
+    assert 0.0 <= record["final_eval"]["goal_rate"] <= 1.0
+
+    result = tmp_path / "eval.json"
+    cmd = [sys.executable, str(ROOT / "scripts" / "evaluate.py"), "--policy", f"ppo:{out / 'model.zip'}",
+           "--scenario", "circle", "--n-agents", "6", "--episodes", "1", "--max-steps", "40", "--quiet",
+           "--json", str(result)]  # fmt: skip
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=120, cwd=ROOT)
+    assert proc.returncode == 0, proc.stderr
+    summary = json.loads(result.read_text())["summary"]
+    assert summary["episodes"] == 1 and "goal_rate" in summary and "success_rate" in summary
+
+
+# ------------------------------------------------------------------------------ SB3Policy
+@pytest.mark.skipif(not SHIPPED.exists(), reason="models/ppo_circle6.zip not shipped")
+def test_shipped_model_loads_and_acts_in_one_batched_call():
+    from agents.sb3_policy import SB3Policy
+
+    policy = SB3Policy(SHIPPED)
+    env = vo_env.parallel_env("circle", n_agents=6)
+    obs, infos = env.reset(seed=0)
+    policy.reset(env, seed=0)
+    calls = []
+    predict = policy.model.predict
+    policy.model.predict = lambda batch, **kw: (calls.append(batch.shape), predict(batch, **kw))[1]
+    for _ in range(3):
+        actions = policy.act(obs, infos)
+        assert set(actions) == set(env.agents)
+        for u in actions.values():
+            assert u.shape == (2,) and np.all(np.isfinite(u)) and np.all(np.abs(u) <= env.accel_limit)
+        obs, _, _, _, infos = env.step(actions)
+    assert calls == [(6, obs["agent_0"].shape[0])] * 3
+    assert policy.act({}, {}) == {}
+
+
+def test_sb3_policy_rejects_a_missing_file(tmp_path):
+    from agents.sb3_policy import SB3Policy
+
+    with pytest.raises(ValueError, match="no SB3 model file"):
+        SB3Policy(tmp_path / "missing.zip")

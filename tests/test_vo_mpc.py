@@ -1,0 +1,128 @@
+"""The VO-MPC and deterministic MPC as policies: safety, fallbacks, agreement of solver paths."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import vo_env
+from baselines.evaluation import run_episode
+from baselines.mpc_qp import QPSolution
+from baselines.registry import make_policy
+from vo_env.scenarios import circle
+
+
+class NoPeeking:
+    """An env proxy whose true state is off limits: planners must use infos only."""
+
+    def __init__(self, env):
+        self._env = env
+
+    def __getattr__(self, name):
+        if name == "world":
+            raise AssertionError("a planner read the true state (env.world)")
+        return getattr(self._env, name)
+
+
+def _swap(speed: float, **kw):
+    return vo_env.parallel_env(circle(2, speed=speed, circle_radius=3.0), **kw)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_head_on_swap_at_speed_never_collides(seed):
+    # each agent's reference speed is 2.4 m/s: closing at 4.8 m/s, noise as in the paper
+    env = _swap(2.4, noise_scale=1.0)
+    row = run_episode(env, make_policy("vo-mpc"), seed)
+    assert row["success"], row["min_distance"]
+    assert row["goal_reached"]
+    assert row["fallbacks"] == 0
+
+
+def test_goal_tracker_collides_on_the_same_swap():
+    row = run_episode(_swap(2.4, noise_scale=1.0), make_policy("goal"), 0)
+    assert not row["success"]  # so the test above is meaningful
+
+
+def test_crossing_obstacle_is_avoided():
+    sc = vo_env.Scenario("dodge", np.array([[-3.0, 0.0]]), np.array([[3.0, 0.0]]), np.array([0.1]),
+                         obstacle_starts=np.array([[0.0, -3.0]]), obstacle_velocities=np.array([[0.0, 1.2]]),
+                         obstacle_radii=np.array([0.2]), reference_duration=5.0)  # fmt: skip
+    assert not run_episode(vo_env.parallel_env(sc, noise_scale=1.0), make_policy("goal"), 0)["success"]
+    row = run_episode(vo_env.parallel_env(sc, noise_scale=1.0), make_policy("vo-mpc"), 0)
+    assert row["success"] and row["goal_reached"]
+
+
+def test_planners_never_read_the_true_state():
+    for name in ("vo-mpc", "vo-mpc-paper", "det-mpc"):
+        env = NoPeeking(vo_env.parallel_env("paper1", max_steps=15))
+        obs, infos = env.reset(seed=0)
+        policy = make_policy(name)
+        policy.reset(env, seed=0)
+        for _ in range(15):
+            actions = policy.act(obs, infos)
+            assert set(actions) == set(env.agents)
+            assert all(np.all(np.isfinite(u)) and np.all(np.abs(u) <= 5.0) for u in actions.values())
+            obs, _, _, _, infos = env.step(actions)
+            if not env.agents:
+                break
+
+
+def test_injected_solver_failure_gives_fallback_and_finite_actions():
+    env = vo_env.parallel_env("paper1")
+    obs, infos = env.reset(seed=0)
+    policy = make_policy("vo-mpc")
+    policy.reset(env, seed=0)
+    actions = policy.act(obs, infos)  # one good step: a previous plan exists
+    obs, _, _, _, infos = env.step(actions)
+    N = policy.horizon
+
+    def failing(batch):
+        return [QPSolution(np.zeros((N, 2)), np.zeros((N + 1, 4)), np.zeros(1), "iteration_limit", False, 0.0, None)
+                for _ in batch]  # fmt: skip
+
+    policy._solver.solve_batch = failing
+    for _ in range(3):
+        actions = policy.act(obs, infos)
+        assert all(policy.last_info[a]["fallback"] for a in actions)
+        assert all(np.all(np.isfinite(u)) for u in actions.values())
+        obs, _, _, _, infos = env.step(actions)
+
+
+def test_dense_and_cvxpy_paths_plan_the_same_actions():
+    env_a = vo_env.parallel_env("paper1", noise_scale=1.0)
+    env_b = vo_env.parallel_env("paper1", noise_scale=1.0)
+    pa, pb = make_policy("vo-mpc", solver="dense"), make_policy("vo-mpc", solver="cvxpy")
+    oa, ia = env_a.reset(seed=3)
+    ob, ib = env_b.reset(seed=3)
+    pa.reset(env_a, 3)
+    pb.reset(env_b, 3)
+    for _ in range(60):  # past the first encounters, so that VO rows are active
+        ua, ub = pa.act(oa, ia), pb.act(ob, ib)
+        for a in ua:
+            np.testing.assert_allclose(ua[a], ub[a], atol=2e-3)
+        # step both worlds with the same (dense) actions so they stay identical
+        oa, _, _, _, ia = env_a.step(ua)
+        ob, _, _, _, ib = env_b.step(ua)
+
+
+def test_paper_mode_and_det_mpc_run_and_report_slack():
+    for name in ("vo-mpc-paper", "det-mpc"):
+        row = run_episode(vo_env.parallel_env("paper1", max_steps=120), make_policy(name), 0)
+        assert row["agent_steps"] > 0 and np.isfinite(row["max_slack"])
+
+
+@pytest.mark.parametrize(
+    "options, message",
+    [
+        ({"delta": 0.0}, "delta"),
+        ({"mode": "both"}, "mode"),
+        ({"kappa_cov": "host"}, "kappa_cov"),
+        ({"horizon": 0}, "horizon"),
+        ({"time_horizon": -1.0}, "time_horizon"),
+        ({"responsibility": 0.0}, "responsibility"),
+        ({"solver": "gurobi"}, "solver"),
+    ],
+)
+def test_bad_options_are_rejected(options, message):
+    with pytest.raises(ValueError, match=message):
+        make_policy("vo-mpc", **options)
