@@ -81,7 +81,7 @@ class MPCBase(Policy):
         prediction_accel_psd: float = 0.1,
         noise: NoiseSpec | None = None,
         rho: float | None = None,
-        separate_slack_steps: int = 3,
+        separate_slack_steps: int = 8,
     ) -> None:
         super().__init__()
         if isinstance(separate_slack_steps, bool) or not isinstance(separate_slack_steps, (int, np.integer)) \

@@ -62,8 +62,9 @@ def test_summary_keys_of_the_design_contract():
 
 def test_evaluate_script_writes_json(tmp_path):
     out = tmp_path / "e.json"
-    proc = subprocess.run([sys.executable, str(ROOT / "scripts/evaluate.py"), "--policy", "goal", "--scenario",
-                           "paper1", "--episodes", "2", "--max-steps", "20", "--json", str(out), "--quiet"],
+    cmd = ["--policy", "goal", "--scenario", "paper1", "--episodes", "2", "--max-steps", "20"]
+    script = str(ROOT / "scripts/evaluate.py")
+    proc = subprocess.run([sys.executable, script, *cmd, "--json", str(out), "--quiet"],
                           capture_output=True, text=True, timeout=120)  # fmt: skip
     assert proc.returncode == 0, proc.stderr
     data = json.loads(out.read_text())

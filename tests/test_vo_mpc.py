@@ -77,8 +77,9 @@ def test_injected_solver_failure_gives_fallback_and_finite_actions():
     N = policy.horizon
 
     def failing(batch):
-        return [QPSolution(np.zeros((N, 2)), np.zeros((N + 1, 4)), np.zeros(1), "iteration_limit", False, 0.0, None)
-                for _ in batch]  # fmt: skip
+        zeros_u, zeros_x = np.zeros((N, 2)), np.zeros((N + 1, 4))
+        fail = QPSolution(zeros_u, zeros_x, np.zeros(1), "iteration_limit", False, 0.0, None)
+        return [fail for _ in batch]
 
     policy._solver.solve_batch = failing
     for _ in range(3):

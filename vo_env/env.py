@@ -97,6 +97,8 @@ from vo_env.simulator import World
 SELF_FEATURES = 11
 NEIGHBOR_FEATURES = 6
 COLLISION_MODES = ("continue", "terminate", "end")
+#: Steps of reference states computed at once and sliced per step (bounded memory for long runs).
+REFERENCE_BLOCK = 64
 
 
 class VOParallelEnv(ParallelEnv):
@@ -186,6 +188,7 @@ class VOParallelEnv(ParallelEnv):
         self.record = bool(record)
 
         n = self.scenario.n_agents
+        self._all_rows = list(range(n))
         self.possible_agents = [f"agent_{i}" for i in range(n)]
         self.agent_name_mapping = {a: i for i, a in enumerate(self.possible_agents)}
         obs_dim = SELF_FEATURES + NEIGHBOR_FEATURES * self.n_neighbors
@@ -202,6 +205,9 @@ class VOParallelEnv(ParallelEnv):
         self._self_factor = cholesky_psd(self.noise.self_measurement_covariance())
         self.np_random, _ = seeding.np_random(None)
         self.agents: list[str] = []
+        self._agent_set: frozenset[str] = frozenset()
+        self._ref_block: np.ndarray | None = None
+        self._ref_start = 0
         self.world: World | None = None
         self.episode_log: EpisodeLog | None = None
         self._renderer = None
@@ -224,15 +230,17 @@ class VOParallelEnv(ParallelEnv):
         self.world = World(sc.starts, sc.radii, sc.obstacle_starts, sc.obstacle_velocities,
                            sc.obstacle_radii, dynamics=self.dynamics, noise=self.noise)  # fmt: skip
         self.agents = list(self.possible_agents)
+        self._agent_set = frozenset(self.agents)
+        self._ref_block = None
         self._live = np.ones(sc.n_agents, dtype=bool)
         self._reached = np.zeros(sc.n_agents, dtype=bool)
         self.stats = EpisodeStats(sc.n_agents, self.world.radii, self.dt, sc.goal_tolerance)
-        collided, clearance = self.stats.update(self.world.positions, sc.goals)
-        self._goal_dist = np.linalg.norm(self.world.x[:, :2] - sc.goals, axis=1)
+        self._goal_dist = _row_norm(self.world.x[:, :2] - sc.goals)
+        collided, clearance = self.stats.update(self._positions(), sc.goals, goal_distance=self._goal_dist)
         self.episode_log = (
             EpisodeLog(sc.name, self.dt, sc.goals, sc.radii, sc.obstacle_radii) if self.record else None
         )
-        reference = sc.reference_states(0, self.reference_horizon)
+        reference = self._reference(0)
         if self.episode_log is not None:
             self.episode_log.record(self.world.x, self.world.obstacle_pos, reference[:, 0, :2])
         observations, infos = self._observe(reference, collided, clearance)
@@ -245,47 +253,61 @@ class VOParallelEnv(ParallelEnv):
             raise RuntimeError("call reset() before step()")
         if not self.agents:
             raise RuntimeError("the episode is over (no live agents); call reset()")
-        u = self._validate_actions(actions)
+        u, rows = self._validate_actions(actions)
         sc = self.scenario
         world = self.world
         world.step(u, self.np_random)
         stepping = self.agents
-        collided, clearance = self.stats.update(world.positions, sc.goals, u)
-        goal_dist = np.linalg.norm(world.x[:, :2] - sc.goals, axis=1)
+        u_sq = np.einsum("ij,ij->i", u, u)
+        goal_dist = _row_norm(world.x[:, :2] - sc.goals)
+        collided, clearance = self.stats.update(self._positions(), sc.goals, u, goal_distance=goal_dist,
+                                                action_sq=u_sq)  # fmt: skip
+        live = self._live
         at_goal = goal_dist <= sc.goal_tolerance
-        newly = at_goal & ~self._reached & self._live
-        self._reached |= at_goal & self._live
+        at_goal_live = at_goal & live
+        newly = at_goal_live & ~self._reached
+        self._reached |= at_goal_live
         rw = sc.reward
         rewards_all = (
             rw.progress * (self._goal_dist - goal_dist)
             + rw.collision * collided
-            + rw.effort * np.einsum("ij,ij->i", u, u)
+            + rw.effort * u_sq
             + rw.goal * newly
         )
         self._goal_dist = goal_dist
 
-        done = np.zeros(sc.n_agents, dtype=bool)
-        if self.terminate_on_goal:
-            done |= at_goal & self._live
+        done = at_goal_live if self.terminate_on_goal else np.zeros(sc.n_agents, dtype=bool)
         if self.on_collision == "terminate":
-            done |= collided & self._live
+            done = done | (collided & live)
         elif self.on_collision == "end" and collided.any():
-            done |= self._live
+            done = done | live
+        any_done = bool(done.any())
         truncate = world.time_step >= sc.max_steps
-        world.freeze(done)
+        if any_done:
+            world.freeze(done)
 
-        reference = sc.reference_states(world.time_step, self.reference_horizon)
+        reference = self._reference(world.time_step)
         if self.episode_log is not None:
             self.episode_log.record(world.x, world.obstacle_pos, reference[:, 0, :2], u)
         observations, infos = self._observe(reference, collided, clearance, stepping)
-        idx = self.agent_name_mapping
-        rewards = {a: float(rewards_all[idx[a]]) for a in stepping}
-        terminations = {a: bool(done[idx[a]]) for a in stepping}
-        truncations = {a: bool(truncate and not done[idx[a]]) for a in stepping}
-        self._live &= ~done
+        every = rows is self._all_rows
+        rewards = dict(zip(stepping, (rewards_all if every else rewards_all[rows]).tolist(), strict=True))
+        if any_done:
+            done_rows = (done if every else done[rows]).tolist()
+            terminations = dict(zip(stepping, done_rows, strict=True))
+            truncations = {a: truncate and not d for a, d in zip(stepping, done_rows, strict=True)}
+            self._live &= ~done
+        else:
+            terminations = dict.fromkeys(stepping, False)
+            truncations = dict.fromkeys(stepping, truncate)
         if truncate:
             self._live[:] = False
-        self.agents = [a for a in stepping if self._live[idx[a]]]
+        if any_done or truncate:
+            idx = self.agent_name_mapping
+            self.agents = [a for a in stepping if self._live[idx[a]]]
+            self._agent_set = frozenset(self.agents)
+        else:
+            self.agents = list(stepping)
         if not self.agents:
             summary = self.episode_summary()
             for a in stepping:
@@ -294,22 +316,24 @@ class VOParallelEnv(ParallelEnv):
             self.render()
         return observations, rewards, terminations, truncations, infos
 
-    def _validate_actions(self, actions: dict[str, Any]) -> np.ndarray:
+    def _validate_actions(self, actions: dict[str, Any]) -> tuple[np.ndarray, list[int]]:
+        """(n, 2) clipped inputs (zero for finished agents) and the rows of ``self.agents``."""
         if not isinstance(actions, dict):
             raise ValueError(
                 f"actions must be a dict from agent name to a (2,) array, got {type(actions).__name__}"
             )
         idx = self.agent_name_mapping
-        for a in actions:
-            if a not in idx:
-                raise ValueError(f"action for unknown agent {a!r}; agents are {self.possible_agents[0]}..")
-            if not self._live[idx[a]]:
-                raise ValueError(f"action for agent {a!r}, which has already finished this episode")
-        if len(actions) != len(self.agents):
+        if actions.keys() != self._agent_set:  # something is wrong: find it and say what
+            for a in actions:
+                if a not in idx:
+                    first = self.possible_agents[0]
+                    raise ValueError(f"action for unknown agent {a!r}; agents are {first}..")
+                if not self._live[idx[a]]:
+                    raise ValueError(f"action for agent {a!r}, which has already finished this episode")
             missing = [a for a in self.agents if a not in actions]
             raise ValueError(f"no action for live agent(s) {missing}")
-        u = np.zeros((self.scenario.n_agents, 2))
-        rows = [idx[a] for a in actions]
+        n = self.scenario.n_agents
+        rows = list(map(idx.__getitem__, actions))
         try:
             stacked = np.asarray(list(actions.values()), dtype=float)
         except (ValueError, TypeError):
@@ -325,8 +349,13 @@ class VOParallelEnv(ParallelEnv):
                 if not np.isfinite(arr).all():
                     raise ValueError(f"action for {a!r} contains NaN or inf: {arr}")
             raise AssertionError("unreachable")  # pragma: no cover
-        u[rows] = np.clip(stacked, -self.accel_limit, self.accel_limit)
-        return u
+        clipped = stacked.clip(-self.accel_limit, self.accel_limit)
+        if rows == self._all_rows:  # every agent, in order (the usual case)
+            return clipped, self._all_rows
+        u = np.zeros((n, 2))
+        u[rows] = clipped
+        agent_rows = rows if list(actions) == self.agents else list(map(idx.__getitem__, self.agents))
+        return u, agent_rows
 
     # ------------------------------------------------------------------ sensing
     def _observe(self, reference: np.ndarray, collided: np.ndarray, clearance: np.ndarray,
@@ -337,51 +366,59 @@ class VOParallelEnv(ParallelEnv):
         sc = self.scenario
         n = sc.n_agents
         rng = self.np_random
-        pos, vel = world.positions, world.velocities
+        entities = self._entity_states()
         radii = world.radii
-        idx, _ = nearest_neighbors(pos, n, self.max_neighbors, self.sensing_radius)
+        idx, _ = nearest_neighbors(entities[:, :2], n, self.max_neighbors, self.sensing_radius)
         valid = idx >= 0
         safe_idx = np.where(valid, idx, 0)
         # one independent measurement per (observer, neighbour) pair; drawn for every slot so
         # the random stream does not depend on who is in range
         noise = rng.standard_normal((n, self.max_neighbors, 4)) @ self._meas_factor.T
-        meas = np.concatenate([pos[safe_idx], vel[safe_idx]], axis=-1) + noise
+        meas = entities[safe_idx] + noise
         own = world.x + rng.standard_normal((n, 4)) @ self._self_factor.T
         nb_radii = np.where(valid, radii[safe_idx], 0.0)
 
         k = self.n_neighbors
-        obs = np.zeros((n, SELF_FEATURES + NEIGHBOR_FEATURES * k), dtype=np.float32)
+        obs = np.empty((n, SELF_FEATURES + NEIGHBOR_FEATURES * k), dtype=np.float32)
         obs[:, 0:4] = own
         obs[:, 4:6] = sc.goals - own[:, :2]
         obs[:, 6:8] = reference[:, 0, :2] - own[:, :2]
         obs[:, 8:10] = reference[:, 0, 2:]
         obs[:, 10] = sc.radii
         if k:
-            nb = np.zeros((n, k, NEIGHBOR_FEATURES))
-            vk = valid[:, :k, None]
-            nb[:, :, 0:4] = np.where(vk, meas[:, :k] - own[:, None, :], 0.0)
+            nb = obs[:, SELF_FEATURES:].reshape(n, k, NEIGHBOR_FEATURES)  # a view into obs
+            nb[:, :, 0:4] = np.where(valid[:, :k, None], meas[:, :k] - own[:, None, :], 0.0)
             nb[:, :, 4] = nb_radii[:, :k]
             nb[:, :, 5] = valid[:, :k]
-            obs[:, SELF_FEATURES:] = nb.reshape(n, -1)
 
         step = world.time_step
         t = step * self.dt
+        dt = self.dt
         is_agent = idx < n
         active = is_agent & self._live[np.where(is_agent, safe_idx, 0)]
+        # The valid slots come first (neighbours are sorted by distance), so an agent's neighbours
+        # are a slice of its row: basic slicing, not a boolean index per agent.
+        prefix = valid.shape[1] < 2 or not (valid[:, 1:] > valid[:, :-1]).any()
+        counts = valid.sum(axis=1).tolist()
+        radius_l = sc.radii.tolist()
+        collided_l = collided.tolist()
+        clearance_l = clearance.tolist()
+        reached_l = self._reached.tolist()
+        goals = sc.goals
         amap = self.agent_name_mapping
         observations, infos = {}, {}
         for a in agents:
             i = amap[a]
-            m = valid[i]
+            m = slice(counts[i]) if prefix else valid[i]
             observations[a] = obs[i]
             infos[a] = {
                 "state": own[i],
-                "goal": sc.goals[i],
-                "radius": float(sc.radii[i]),
+                "goal": goals[i],
+                "radius": radius_l[i],
                 "reference": reference[i],
                 "step": step,
                 "time": t,
-                "dt": self.dt,
+                "dt": dt,
                 "neighbors": {
                     "ids": idx[i, m],
                     "states": meas[i, m],
@@ -389,11 +426,31 @@ class VOParallelEnv(ParallelEnv):
                     "is_agent": is_agent[i, m],
                     "active": active[i, m],
                 },
-                "collision": bool(collided[i]),
-                "clearance": float(clearance[i]),
-                "goal_reached": bool(self._reached[i]),
+                "collision": collided_l[i],
+                "clearance": clearance_l[i],
+                "goal_reached": reached_l[i],
             }
         return observations, infos
+
+    def _entity_states(self) -> np.ndarray:
+        """(n + m, 4) true [p, v] of all entities, agents first (``world.x`` itself if m = 0: read only)."""
+        w = self.world
+        if w.m == 0:
+            return w.x
+        return np.concatenate([w.x, np.concatenate([w.obstacle_pos, w.obstacle_vel], axis=1)])
+
+    def _positions(self) -> np.ndarray:
+        """(n + m, 2) true positions of all entities, agents first (a view if m = 0: read only)."""
+        w = self.world
+        return w.x[:, :2] if w.m == 0 else w.positions
+
+    def _reference(self, step: int) -> np.ndarray:
+        """``scenario.reference_states(step, reference_horizon)`` as a fresh array, from a cached block."""
+        block, offset = self._ref_block, step - self._ref_start
+        if block is None or not 0 <= offset <= REFERENCE_BLOCK:
+            block = self.scenario.reference_states(step, self.reference_horizon + REFERENCE_BLOCK)
+            self._ref_block, self._ref_start, offset = block, step, 0
+        return block[:, offset : offset + self.reference_horizon + 1].copy()
 
     # ------------------------------------------------------------------ extras
     def state(self) -> np.ndarray:
@@ -431,6 +488,11 @@ class VOParallelEnv(ParallelEnv):
         if self._renderer is not None:
             self._renderer.close()
             self._renderer = None
+
+
+def _row_norm(v: np.ndarray) -> np.ndarray:
+    """``np.linalg.norm(v, axis=1)`` of a real (n, d) array: the same operations, less overhead."""
+    return np.sqrt(np.add.reduce(v * v, axis=1))
 
 
 def _check_positive(name: str, value: Any) -> None:

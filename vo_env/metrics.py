@@ -8,6 +8,7 @@ goal when its centre is within the goal tolerance; its time to goal is the first
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import lru_cache
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -39,7 +40,7 @@ def close_pairs(
         d = pairwise_distances(positions)
         d[n_agents:, n_agents:] = np.inf
         clear = d - radii[:, None] - radii[None, :]
-        mask = np.triu(clear < margin, k=1)
+        mask = (clear < margin) & _upper_triangle(n_entities)
         i, j = np.nonzero(mask)
         return i, j, d[i, j], float(d.min()) if n_entities > 1 else np.inf
     tree = cKDTree(positions)
@@ -55,6 +56,14 @@ def close_pairs(
     d = np.linalg.norm(positions[i] - positions[j], axis=1)
     keep = d - radii[i] - radii[j] < margin
     return i[keep], j[keep], d[keep], min_distance
+
+
+@lru_cache(maxsize=16)
+def _upper_triangle(n: int) -> np.ndarray:
+    """(n, n) read-only bool mask of the pairs i < j."""
+    mask = np.triu(np.ones((n, n), dtype=bool), k=1)
+    mask.flags.writeable = False
+    return mask
 
 
 @dataclass
@@ -92,6 +101,9 @@ class EpisodeStats:
         positions: np.ndarray,
         goals: np.ndarray,
         actions: np.ndarray | None = None,
+        *,
+        goal_distance: np.ndarray | None = None,
+        action_sq: np.ndarray | None = None,
     ) -> tuple[np.ndarray, np.ndarray]:
         """Record one time step.
 
@@ -99,6 +111,8 @@ class EpisodeStats:
             positions: (E, 2) true positions of all entities, agents first (m).
             goals: (n, 2) goal positions (m).
             actions: (n, 2) applied accelerations of this step (m/s^2), None at reset.
+            goal_distance: optional (n,) ``|p_i - goal_i|`` if the caller has it already (m).
+            action_sq: optional (n,) ``|u_i|^2`` of ``actions`` if the caller has it already.
 
         Returns:
             (collided, nearest_clearance): (n,) bool, agents in collision now, and (n,) each
@@ -107,32 +121,44 @@ class EpisodeStats:
         n = self.n_agents
         margin = CLEARANCE_HORIZON
         i, j, d, dmin = close_pairs(positions, self.radii, n, margin)
-        clear = d - self.radii[i] - self.radii[j]
         nearest = np.full(n, margin)
-        np.minimum.at(nearest, i, clear)
-        agent_j = j < n
-        np.minimum.at(nearest, j[agent_j], clear[agent_j])
-        contact = clear < 0.0
         collided = np.zeros(n, dtype=bool)
-        collided[i[contact]] = True
-        collided[j[contact & agent_j]] = True
-        pairs_now = set(zip(i[contact].tolist(), j[contact].tolist(), strict=True))
-        self.collision_events += len(pairs_now - self._in_contact)
-        self._in_contact = pairs_now
-        self.collision_steps += bool(pairs_now)
-        self.colliding_agents |= collided
+        if len(d):
+            clear = d - self.radii[i] - self.radii[j]
+            np.minimum.at(nearest, i, clear)
+            agent_j = j < n
+            np.minimum.at(nearest, j[agent_j], clear[agent_j])
+            contact = clear < 0.0
+            collided[i[contact]] = True
+            collided[j[contact & agent_j]] = True
+            pairs_now = set(zip(i[contact].tolist(), j[contact].tolist(), strict=True))
+            self.min_clearance = min(self.min_clearance, float(clear.min()))
+        else:
+            pairs_now = set()
+            self.min_clearance = min(self.min_clearance, margin)
+        if pairs_now or self._in_contact:
+            self.collision_events += len(pairs_now - self._in_contact)
+            self._in_contact = pairs_now
+            self.collision_steps += bool(pairs_now)
+            self.colliding_agents |= collided
         self.min_distance = min(self.min_distance, dmin)
-        self.min_clearance = min(self.min_clearance, float(clear.min()) if len(d) else margin)
         agent_pos = positions[:n]
         if self._last_pos is not None:
-            self.path_length += np.linalg.norm(agent_pos - self._last_pos, axis=1)
+            step = agent_pos - self._last_pos
+            self.path_length += np.sqrt(np.add.reduce(step * step, axis=1))  # = norm(step, axis=1)
             self.steps += 1
         if actions is not None:
-            self.effort += np.einsum("ij,ij->i", actions, actions) * self.dt
+            if action_sq is None:
+                action_sq = np.einsum("ij,ij->i", actions, actions)
+            self.effort += action_sq * self.dt
         self._last_pos = agent_pos.copy()
-        at_goal = np.linalg.norm(agent_pos - goals, axis=1) <= self.goal_tolerance
+        if goal_distance is None:
+            to_goal = agent_pos - goals
+            goal_distance = np.sqrt(np.add.reduce(to_goal * to_goal, axis=1))  # = norm(to_goal, axis=1)
+        at_goal = goal_distance <= self.goal_tolerance
         first = at_goal & np.isnan(self.time_to_goal)
-        self.time_to_goal[first] = self.steps * self.dt
+        if first.any():
+            self.time_to_goal[first] = self.steps * self.dt
         self._at_goal = at_goal
         return collided, nearest
 

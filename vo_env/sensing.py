@@ -35,19 +35,18 @@ def nearest_neighbors(
     """
     n_entities = len(positions)
     k_eff = min(k, n_entities - 1)
-    index = np.full((observers, k), -1, dtype=np.intp)
-    dist = np.full((observers, k), np.inf)
     if k_eff <= 0 or observers == 0:
-        return index, dist
+        return np.full((observers, k), -1, dtype=np.intp), np.full((observers, k), np.inf)
     if method == "auto":
         method = "brute" if n_entities <= BRUTE_FORCE_MAX else "kdtree"
     if method == "brute":
         diff = positions[None, :, :] - positions[:observers, None, :]
         d = np.sqrt(np.einsum("ijk,ijk->ij", diff, diff))
-        d[np.arange(observers), np.arange(observers)] = np.inf
+        rows = np.arange(observers)
+        d[rows, rows] = np.inf
         # stable sort on (distance, index): argsort with kind="stable" keeps index order on ties
         order = np.argsort(d, axis=1, kind="stable")[:, :k_eff]
-        dk = np.take_along_axis(d, order, axis=1)
+        dk = d[rows[:, None], order]  # = take_along_axis(d, order, axis=1)
     elif method == "kdtree":
         tree = cKDTree(positions)
         dk, order = tree.query(positions[:observers], k=k_eff + 1)
@@ -61,13 +60,19 @@ def nearest_neighbors(
         keep[no_self, -1] = False
         order = order[keep].reshape(observers, k_eff)
         dk = dk[keep].reshape(observers, k_eff)
-        # enforce the documented tie-break (distance, then index)
-        resort = _lexsort_rows(dk, order)
-        order = np.take_along_axis(order, resort, axis=1)
-        dk = np.take_along_axis(dk, resort, axis=1)
+        # enforce the documented tie-break (distance, then index); the tree sorts by distance, so
+        # only rows with equal distances can be out of order
+        if k_eff > 1 and (dk[:, 1:] == dk[:, :-1]).any():
+            resort = _lexsort_rows(dk, order)
+            order = np.take_along_axis(order, resort, axis=1)
+            dk = np.take_along_axis(dk, resort, axis=1)
     else:
         raise ValueError(f"method must be 'auto', 'brute' or 'kdtree', got {method!r}")
     within = dk <= radius
+    if k_eff == k:
+        return np.where(within, order, -1).astype(np.intp, copy=False), np.where(within, dk, np.inf)
+    index = np.full((observers, k), -1, dtype=np.intp)
+    dist = np.full((observers, k), np.inf)
     index[:, :k_eff] = np.where(within, order, -1)
     dist[:, :k_eff] = np.where(within, dk, np.inf)
     return index, dist

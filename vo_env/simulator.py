@@ -60,9 +60,13 @@ class World:
         """
         w = rng.standard_normal((self.n, 4)) @ self._process_factor.T
         x_next = self.dynamics.step(self.x, u) + w
-        live = ~self.frozen
-        self.x[live] = x_next[live]
-        self.obstacle_pos = self.obstacle_pos + self.dt * self.obstacle_vel
+        if self.frozen.any():
+            live = ~self.frozen
+            self.x[live] = x_next[live]
+        else:
+            self.x[...] = x_next
+        if self.m:
+            self.obstacle_pos = self.obstacle_pos + self.dt * self.obstacle_vel
         self.time_step += 1
 
     def freeze(self, mask: np.ndarray) -> None:
