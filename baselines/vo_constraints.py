@@ -107,6 +107,30 @@ def gather_neighbors(
     )
 
 
+def feed_tracker(
+    tracker, hosts: np.ndarray, neighbor_infos: list[dict], radii: np.ndarray, active: np.ndarray
+) -> None:
+    """Feed one step's measurements to a team tracker; refresh the radius/"also avoids" lookups.
+
+    The same bookkeeping as ``MPCBase._track`` (VO-MPC), as a function so that the safety
+    shield shares it.
+
+    Args:
+        tracker: a :class:`baselines.estimation.TeamTracker`.
+        hosts: (A,) observing agents' ids. neighbor_infos: their ``infos[agent]["neighbors"]``.
+        radii, active: (E,) per entity id lookups, updated in place for the measured targets.
+    """
+    ids = [nb["ids"] for nb in neighbor_infos]
+    counts = [len(x) for x in ids]
+    observers = np.repeat(np.asarray(hosts, dtype=int), counts)
+    targets = np.concatenate(ids).astype(int) if ids else np.zeros(0, int)
+    z = np.concatenate([nb["states"] for nb in neighbor_infos]).reshape(-1, 4) if ids else np.zeros((0, 4))
+    tracker.update(observers, targets, z)
+    if len(targets):
+        radii[targets] = np.concatenate([nb["radii"] for nb in neighbor_infos])
+        active[targets] = np.concatenate([nb.get("active", nb["is_agent"]) for nb in neighbor_infos])
+
+
 class VOConstraintBuilder:
     """Turns host predictions and neighbour predictions into chance-constrained VO rows.
 
@@ -168,7 +192,12 @@ class VOConstraintBuilder:
         self.sides = np.zeros((n_agents, n_entities), dtype=np.int8)
 
     def rows(
-        self, hosts: np.ndarray, host_pred: np.ndarray, radius: np.ndarray, nb: NeighborSet
+        self,
+        hosts: np.ndarray,
+        host_pred: np.ndarray,
+        radius: np.ndarray,
+        nb: NeighborSet,
+        share_from: np.ndarray | None = None,
     ) -> tuple[np.ndarray, np.ndarray]:
         """VO rows for steps 1..N.
 
@@ -176,6 +205,10 @@ class VOConstraintBuilder:
             hosts: (A,) host agent ids. host_pred: (A, N+1, 4) the host's predicted nominal
                 trajectory (previous plan shifted; step 0 = now). radius: (A,) host radii (m).
             nb: the hosts' neighbours (:func:`gather_neighbors`), predicted over the same N.
+            share_from: (A, N, 2) host velocities (m/s) that the reciprocal share of the
+                deficit (``responsibility < 1``) is measured from; default the velocities of
+                ``host_pred`` at steps 1..N. The safety shield passes the measured current
+                velocity, so that a proposal cannot move its own half-way target.
 
         Returns:
             ``(normals (A, K, N, S, 2), rhs (A, K, N, S))``; rows of empty slots never bind.
@@ -209,7 +242,8 @@ class VOConstraintBuilder:
         if self.responsibility < 1.0:
             # reciprocal sharing with neighbours that also avoid: the host moves its velocity by
             # its share of the deficit; full responsibility toward obstacles and finished agents
-            current = np.einsum("aknsd,and->akns", normals, host_pred[:, 1:, 2:])
+            base = host_pred[:, 1:, 2:] if share_from is None else np.asarray(share_from, dtype=float)
+            current = np.einsum("aknsd,and->akns", normals, base)
             shared = current + self.responsibility * (rhs - current)
             rhs = np.where(nb.active[:, :, None, None], shared, rhs)
         rhs = np.where(nb.valid[:, :, None, None], rhs, -np.inf)

@@ -1,0 +1,458 @@
+"""The VO safety shield: minimally correct any policy's accelerations (DESIGN.md s.4).
+
+Given proposed inputs ``u_prop`` for every live agent, the shield returns::
+
+    u_safe = argmin |u - u_prop|^2   s.t.  the chance-constrained VO rows,  |u| <= a_max per axis
+
+with exactly the rows of the VO-MPC: the same Kalman-filter neighbour tracking
+(:class:`~baselines.estimation.BatchTeamTracker`), neighbour selection
+(:func:`~baselines.vo_constraints.gather_neighbors`), row construction
+(:class:`~baselines.vo_constraints.VOConstraintBuilder`) and noise specification (the env's,
+unless ``noise`` is given). Rows say ``normal . v_i^k >= rhs`` (m/s) on the host velocity.
+
+One-step filter (``horizon=1``, default)
+    The host prediction is ``[x0, x1]`` with ``x1 = A x0 + B u_prop``, so the normals, the side
+    of each one-sided row and the cap of a truncated cone are those of the proposal. Row
+    ``n . v1 >= rhs`` with ``v1 = v0 + dt u`` is ``(dt n) . u >= rhs - n . v0``. If the proposal
+    satisfies every row (to 1e-9 m/s) it is returned unchanged (the same array object: no
+    copy, no QP). Otherwise the 2-variable QP is solved exactly with DAQP (dual active set,
+    identity Hessian), only for the agents that need it.
+
+Reciprocal share (``responsibility < 1``, default 0.5 as in the VO-MPC)
+    Toward neighbours that also avoid, the host takes its share of the deficit measured from
+    its *current* (measured) velocity ``v0``, ORCA's choice, not from the proposal's velocity
+    (the VO-MPC measures it from its previous plan). Measured from the proposal, a policy that
+    keeps pushing into the cone would move its own half-way target with every step, and the
+    filtered velocity would settle inside the cone: on ``paper4`` (noise 1, 40 episodes) that
+    gave 7 episodes with collisions, measured from ``v0`` none.
+
+Predictive filter (``horizon=M > 1``)
+    The first input is free and the rest are planned: :class:`~baselines.mpc_qp.DenseTrackingQP`
+    over M steps, cost ``sum_k |v_k - v_prop|^2 + control_weight |u_k|^2`` with
+    ``v_prop = v0 + dt u_prop`` (the proposal's one-step velocity, held), subject to the VO rows
+    at steps 1..M. The host prediction that fixes the normals is the previous filtered plan
+    shifted by one step and re-anchored at the measured state (as in the VO-MPC); without one
+    (first step, after a fallback) it is the proposal's plan (``u_prop`` once, then constant
+    velocity). If that proposal plan satisfies every row the proposal is returned unchanged;
+    otherwise ``u_0`` of the QP is applied. Slacks: one per (neighbour, step); ``slack`` and
+    ``fallback`` report the applied input's violation of the step-1 rows (a plan softened only
+    later in the horizon is not a fallback).
+
+Infeasible case (no action satisfies every row within the input bounds), handled the same way
+in both variants: the rows are softened with an exact L1 penalty, one slack per row (m/s), as in
+the VO-MPC, so the returned action violates the rows as little as possible (the total violation
+is minimised first, then the distance to the proposal) and stays inside the input box. The
+agent reports ``fallback=True`` and the largest slack in ``slack``. Only if the solver itself
+fails (never observed) the agent brakes as hard as the bounds allow (``u = clip(-v0 / dt)``),
+also with ``fallback=True``. Non-finite proposals are replaced by that braking input before
+filtering. Nothing here returns NaN.
+
+Never unsafe by construction: a proposal that satisfies the rows is returned unchanged, and a
+corrected one satisfies them whenever that is possible at all.
+
+Telemetry per agent (:attr:`VOShield.last_info`): ``intervened`` (bool), ``correction``
+(``|u_safe - u_prop|``, m/s^2), ``fallback`` (bool), ``slack`` (largest row violation of the
+returned action, m/s; 0 when feasible), ``shield_ms`` (this agent's share of the batched work
+plus its own QP, ms), ``neighbors`` (constrained neighbours), ``status`` (``"pass"``,
+``"projected"``, ``"softened"``, ``"brake"``).
+
+Two ways to use it: :class:`ShieldedPolicy` (a :class:`~baselines.policy.Policy` around any
+policy) and :class:`ShieldWrapper` (a PettingZoo ParallelEnv wrapper, e.g. for SB3 training).
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+import numpy as np
+from pettingzoo import ParallelEnv
+from pettingzoo.utils.wrappers import BaseParallelWrapper
+
+from baselines.estimation import BatchTeamTracker, FilterpyTeamTracker, cv_horizon, cv_process_noise
+from baselines.mpc_qp import DEFAULT_RHO, DenseTrackingQP, QPData
+from baselines.policy import Policy
+from baselines.vo_constraints import VOConstraintBuilder, feed_tracker, gather_neighbors
+from vo_env.noise import NoiseSpec
+
+try:
+    import daqp
+except ImportError:  # pragma: no cover - daqp is a dependency of the package
+    daqp = None
+
+__all__ = ["ShieldWrapper", "ShieldedPolicy", "VOShield", "project_2d"]
+
+#: A proposal is safe when every row holds to this tolerance (m/s).
+SAFE_TOL = 1e-9
+#: A QP solution counts as satisfying a row to this tolerance (m/s), else it is softened.
+SOLVED_TOL = 1e-7
+_EYE2 = np.eye(2)
+
+
+def project_2d(
+    g: np.ndarray, h: np.ndarray, u_prop: np.ndarray, u_max: float, rho: float = DEFAULT_RHO
+) -> tuple[np.ndarray, float, str]:
+    """``argmin |u - u_prop|^2`` s.t. ``g u >= h``, ``|u| <= u_max`` per axis, softened if needed.
+
+    Args:
+        g: (m, 2) row normals on the input. h: (m,) right-hand sides. u_prop: (2,) proposal.
+        u_max: input bound per axis. rho: L1 weight per unit of slack (units of ``h``).
+
+    Returns:
+        ``(u (2,), slack, status)``: status ``"projected"`` (the hard problem, solved exactly by
+        DAQP; slack 0), ``"softened"`` (infeasible: exact L1 penalty ``rho sum_c s_c``, one slack
+        per row; ``slack`` = the largest violation of the result) or ``"brake"`` (solver
+        failure; ``u`` is zeros, the caller replaces it).
+    """
+    m = len(h)
+    lo_box = np.full(2, -u_max)
+    hi_box = np.full(2, u_max)
+    if daqp is None:  # pragma: no cover
+        return np.zeros(2), np.inf, "brake"
+    try:
+        hi = np.concatenate([hi_box, np.full(m, np.inf)])
+        lo = np.concatenate([lo_box, h])
+        u, _f, flag, _info = daqp.solve(_EYE2, -u_prop, g, hi, lo, np.zeros(m + 2, dtype=np.int32))
+        u = np.clip(np.asarray(u, dtype=float), -u_max, u_max)
+        if flag in (1, 2) and np.all(np.isfinite(u)) and (m == 0 or (g @ u - h).min() >= -SOLVED_TOL):
+            return u, 0.0, "projected"
+        # infeasible (or inaccurate): z = [s (m), u (2)], min 0.5 |u - u_prop|^2 + rho sum s
+        hess = np.zeros((m + 2, m + 2))
+        hess[m:, m:] = _EYE2
+        f = np.concatenate([np.full(m, rho), -u_prop])
+        a = np.hstack([np.eye(m), g])
+        hi = np.concatenate([np.full(m, np.inf), hi_box, np.full(m, np.inf)])
+        lo = np.concatenate([np.zeros(m), lo_box, h])
+        z, _f, flag, _info = daqp.solve(hess, f, a, hi, lo, np.zeros(2 * m + 2, dtype=np.int32))
+        z = np.asarray(z, dtype=float)
+        if flag in (1, 2) and np.all(np.isfinite(z)):
+            u = np.clip(z[m:], -u_max, u_max)
+            return u, float(max(0.0, (h - g @ u).max())), "softened"
+    except Exception:  # never raise from inside the solver
+        pass
+    return np.zeros(2), np.inf, "brake"
+
+
+class VOShield:
+    """The chance-constrained VO safety filter (see the module docstring).
+
+    Args:
+        delta, mode, kappa_cov, time_horizon, safety_margin, position_uncertainty,
+            responsibility: the VO rows, as in :class:`baselines.vo_mpc.VOMPC` (see
+            :class:`baselines.vo_constraints.VOConstraintBuilder`).
+        sensing_radius: only neighbours whose estimated centre is this close count, m.
+        max_neighbors: K, the nearest neighbours constrained per agent.
+        horizon: 1 for the one-step filter, M > 1 for the predictive filter.
+        noise: the shield's noise model; default the environment's (a perfect model).
+        tracker: ``"batch"`` (default) or ``"filterpy"``; accel_psd, prediction_accel_psd: the
+            Kalman filters' and the horizon prediction's unknown-acceleration densities (m^2/s^3).
+        rho: L1 slack weight of the softened problem (per m/s of violation).
+        v_max: velocity bound per axis of the predictive plan, m/s.
+        control_weight: the predictive filter's tiny input weight (keeps the planned inputs
+            after the first one small).
+    """
+
+    name = "vo-shield"
+
+    def __init__(
+        self,
+        delta: float = 0.1,
+        mode: str = "one-sided",
+        kappa_cov: str = "relative",
+        time_horizon: float = 1.0,
+        safety_margin: float = 0.05,
+        position_uncertainty: bool = True,
+        responsibility: float = 0.5,
+        sensing_radius: float = 2.0,
+        max_neighbors: int = 8,
+        horizon: int = 1,
+        noise: NoiseSpec | None = None,
+        tracker: str = "batch",
+        accel_psd: float = 1.0,
+        prediction_accel_psd: float = 0.1,
+        rho: float = DEFAULT_RHO,
+        v_max: float = 10.0,
+        control_weight: float = 1e-6,
+    ) -> None:
+        self._builder_options = dict(delta=delta, mode=mode, kappa_cov=kappa_cov, time_horizon=time_horizon,
+                                     safety_margin=safety_margin, position_uncertainty=position_uncertainty,
+                                     responsibility=responsibility)  # fmt: skip
+        VOConstraintBuilder(NoiseSpec(), 0.05, **self._builder_options)  # validate now
+        for key, value in (("horizon", horizon), ("max_neighbors", max_neighbors)):
+            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
+                raise ValueError(f"{key} must be an integer >= 1, got {value!r}")
+        for key, value in (("sensing_radius", sensing_radius), ("rho", rho), ("v_max", v_max),
+                           ("control_weight", control_weight)):  # fmt: skip
+            if not np.isfinite(value) or value <= 0:
+                raise ValueError(f"{key} must be a positive number, got {value!r}")
+        if tracker not in ("batch", "filterpy"):
+            raise ValueError(f"tracker must be 'batch' or 'filterpy', got {tracker!r}")
+        self.delta, self.mode = float(delta), mode
+        self.horizon = int(horizon)
+        self.sensing_radius = float(sensing_radius)
+        self.max_neighbors = int(max_neighbors)
+        self.model_noise = noise
+        self.tracker_kind = tracker
+        self.accel_psd, self.prediction_accel_psd = float(accel_psd), float(prediction_accel_psd)
+        self.rho, self.v_max, self.control_weight = float(rho), float(v_max), float(control_weight)
+        self.last_info: dict[str, dict[str, Any]] = {}
+        self._qp: DenseTrackingQP | None = None
+        self._qp_key: tuple | None = None
+
+    # ------------------------------------------------------------------ episode set-up
+    def reset(self, env, seed: int | None = None) -> None:
+        """Prepare for a new episode of ``env`` (already reset); the shield is deterministic."""
+        self.dt = float(env.dt)
+        self.dynamics = env.dynamics
+        self.u_max = float(env.accel_limit)
+        self.noise = self.model_noise if self.model_noise is not None else env.noise
+        self.agent_index = dict(env.agent_name_mapping)
+        n_agents, n_entities = env.scenario.n_agents, env.scenario.n_agents + env.scenario.n_obstacles
+        self.builder = VOConstraintBuilder(self.noise, self.dt, **self._builder_options)
+        self.builder.reset(n_agents, n_entities)
+        tracker_cls = BatchTeamTracker if self.tracker_kind == "batch" else FilterpyTeamTracker
+        self.tracker = tracker_cls(self.dt, self.noise, accel_psd=self.accel_psd)
+        q_pred = cv_process_noise(self.dt, self.noise, self.prediction_accel_psd)
+        self._Fk, self._Qk = cv_horizon(self.dt, q_pred, self.horizon)
+        self._radii = np.zeros(n_entities)
+        self._active = np.zeros(n_entities, dtype=bool)
+        self._A = np.asarray(self.dynamics.A, dtype=float)
+        self._B = np.asarray(self.dynamics.B, dtype=float)
+        self.plans: dict[int, np.ndarray] = {}  # predictive: agent index -> (M+1, 4) filtered plan
+        self.last_info = {}
+        self.last_rows: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+        if self.horizon > 1:
+            M, K, S = self.horizon, self.max_neighbors, self.builder.rows_per_neighbor
+            key = (self.dt, self.u_max, M, K, S)
+            if self._qp is None or key != self._qp_key:
+                self._qp = DenseTrackingQP(self.dynamics, horizon=M, max_rows=K * S * M, max_slacks=K * M,
+                                           Q=np.diag([0.0, 0.0, 1.0, 1.0]), R=np.full(2, self.control_weight),
+                                           v_max=self.v_max, u_max=self.u_max, rho=self.rho)  # fmt: skip
+                self._qp_key = key
+
+    # ------------------------------------------------------------------ the step
+    def filter(self, proposals: dict[str, Any], infos: dict[str, dict]) -> dict[str, np.ndarray]:
+        """Safe accelerations (2,) m/s^2 for every agent of ``proposals``, in one batched call."""
+        t0 = time.perf_counter()
+        agents = list(proposals)
+        if not agents:
+            self.last_info = {}
+            return {}
+        A = len(agents)
+        hosts = np.array([self.agent_index[a] for a in agents])
+        x0 = np.array([infos[a]["state"] for a in agents], dtype=float)
+        radius = np.array([infos[a]["radius"] for a in agents], dtype=float)
+        raw = [proposals[a] for a in agents]
+        u_prop = np.array([np.asarray(u, dtype=float).reshape(2) for u in raw])
+        finite = np.isfinite(u_prop).all(axis=1)
+        brake = np.clip(-x0[:, 2:] / self.dt, -self.u_max, self.u_max)
+        u_prop = np.where(finite[:, None], u_prop, brake)
+        in_box = np.all(np.abs(u_prop) <= self.u_max, axis=1)
+        u_c = np.clip(u_prop, -self.u_max, self.u_max)  # what the env would apply
+
+        feed_tracker(self.tracker, hosts, [infos[a]["neighbors"] for a in agents], self._radii, self._active)
+        nb = gather_neighbors(self.tracker.all_estimates(), hosts, x0[:, :2], self.sensing_radius,
+                              self.max_neighbors, self._Fk, self._Qk, self._radii, self._active)  # fmt: skip
+        if self.horizon == 1:
+            out, status, slack, qp_s = self._one_step(hosts, x0, radius, nb, u_c)
+        else:
+            out, status, slack, qp_s = self._predictive(hosts, x0, radius, nb, u_c)
+        fallback = np.array([st in ("softened", "brake") for st in status]) | ~finite
+        passed = np.array([st == "pass" for st in status]) & finite
+        shared = time.perf_counter() - t0 - qp_s.sum()
+        counts = nb.valid.sum(axis=1)
+
+        actions: dict[str, np.ndarray] = {}
+        info: dict[str, dict[str, Any]] = {}
+        for row, a in enumerate(agents):
+            if passed[row]:
+                # unchanged: the caller's own array if it was already inside the box
+                u = raw[row] if in_box[row] else u_c[row]
+                correction = 0.0
+            else:
+                u = out[row]
+                correction = float(np.hypot(*(u - u_c[row])))
+            actions[a] = u
+            info[a] = {
+                "intervened": not bool(passed[row]),
+                "correction": correction,
+                "fallback": bool(fallback[row]),
+                "slack": float(slack[row]),
+                "shield_ms": 1e3 * (shared / A + qp_s[row]),
+                "neighbors": int(counts[row]),
+                "status": str(status[row]) if finite[row] else "brake",
+            }
+        self.last_info = info
+        return actions
+
+    # ------------------------------------------------------------------ variants
+    def _one_step(self, hosts, x0, radius, nb, u_c):
+        A = len(hosts)
+        host = np.empty((A, 2, 4))
+        host[:, 0] = x0
+        host[:, 1] = x0 @ self._A.T + u_c @ self._B.T
+        # the reciprocal share is measured from the current velocity, not the proposal's
+        normals, rhs = self.builder.rows(hosts, host, radius, nb, share_from=x0[:, None, 2:])
+        n = normals.reshape(A, -1, 2)
+        r = rhs.reshape(A, -1)
+        used = np.isfinite(r)
+        g = self.dt * n  # rows on u: g . u >= h  (m/s)
+        h = np.where(used, r - np.einsum("ard,ad->ar", n, x0[:, 2:]), -np.inf)
+        margin = np.einsum("ard,ad->ar", g, u_c) - h
+        safe = np.all(margin >= -SAFE_TOL, axis=1)
+        out = u_c.copy()
+        status = ["pass"] * A
+        slack = np.zeros(A)
+        qp_s = np.zeros(A)
+        for row in np.flatnonzero(~safe).tolist():
+            t = time.perf_counter()
+            m = used[row]
+            u, s, st = project_2d(g[row, m], h[row, m], u_c[row], self.u_max, self.rho)
+            if st == "brake":
+                u = np.clip(-x0[row, 2:] / self.dt, -self.u_max, self.u_max)
+                s = float((h[row, m] - g[row, m] @ u).max(initial=0.0))
+            out[row], slack[row], status[row] = u, max(s, 0.0), st
+            qp_s[row] = time.perf_counter() - t
+        self.last_rows = {"hosts": hosts, "g": g, "h": h}
+        return out, status, slack, qp_s
+
+    def _predictive(self, hosts, x0, radius, nb, u_c):
+        A, M, dt = len(hosts), self.horizon, self.dt
+        x1 = x0 @ self._A.T + u_c @ self._B.T
+        proposal = np.empty((A, M + 1, 4))  # u_prop once, then constant velocity
+        proposal[:, 0] = x0
+        t = dt * np.arange(M)[None, :, None]
+        proposal[:, 1:, :2] = x1[:, None, :2] + t * x1[:, None, 2:]
+        proposal[:, 1:, 2:] = x1[:, None, 2:]
+        host = proposal.copy()
+        share = np.repeat(x0[:, None, 2:], M, axis=1)  # reciprocal share: from the previous plan, else v0
+        for row, i in enumerate(hosts.tolist()):
+            plan = self.plans.get(i)
+            if plan is not None:
+                host[row, :M] = plan[1:]
+                host[row, M, :2] = plan[-1, :2] + dt * plan[-1, 2:]
+                host[row, M, 2:] = plan[-1, 2:]
+                host[row, :, :2] += x0[row, :2] - host[row, 0, :2]
+                host[row, 0] = x0[row]
+                share[row] = host[row, 1:, 2:]
+        normals, rhs = self.builder.rows(hosts, host, radius, nb, share_from=share)  # (A,K,M,S,2), (A,K,M,S)
+        margin = np.einsum("aknsd,ad->akns", normals, x1[:, 2:]) - rhs  # -inf rhs -> +inf margin
+        safe = np.all(margin.reshape(A, -1) >= -SAFE_TOL, axis=1)
+        out = u_c.copy()
+        status = ["pass"] * A
+        slack = np.zeros(A)
+        qp_s = np.zeros(A)
+        for row in np.flatnonzero(safe).tolist():
+            self.plans[int(hosts[row])] = proposal[row]
+        rows = np.flatnonzero(~safe)
+        if len(rows):
+            K, S = normals.shape[1], normals.shape[3]
+            step = np.broadcast_to(np.arange(1, M + 1)[None, :, None], (K, M, S))
+            slack_id = np.broadcast_to((np.arange(K)[:, None] * M + np.arange(M))[:, :, None], (K, M, S))
+            batch = []
+            for row in rows.tolist():
+                v = nb.valid[row]
+                G = np.zeros((int(v.sum()) * M * S, 4))
+                G[:, 2:] = normals[row, v].reshape(-1, 2)
+                batch.append(QPData(x0=x0[row], xref=proposal[row], G=G, h=rhs[row, v].reshape(-1),
+                                    step=step[v].reshape(-1), slack=slack_id[v].reshape(-1),
+                                    n_rows=len(G)))  # fmt: skip
+            for row, sol in zip(rows.tolist(), self._qp.solve_batch(batch), strict=True):
+                i = int(hosts[row])
+                qp_s[row] = sol.solve_time
+                if sol.ok:
+                    out[row] = np.clip(sol.u[0], -self.u_max, self.u_max)
+                    status[row] = "projected"
+                    self.plans[i] = sol.x
+                else:
+                    out[row] = np.clip(-x0[row, 2:] / dt, -self.u_max, self.u_max)
+                    status[row] = "brake"
+                    self.plans.pop(i, None)
+            # the applied input's own violation of the step-1 rows (m/s): a softened plan whose
+            # first step is safe is not a fallback
+            v1 = x0[rows, 2:] + dt * out[rows]
+            viol = rhs[rows, :, 0] - np.einsum("aksd,ad->aks", normals[rows, :, 0], v1)
+            step1 = viol.reshape(len(rows), -1).max(axis=1)
+            step1 = np.where(step1 > SOLVED_TOL, step1, 0.0)
+            slack[rows] = step1
+            for row, s1 in zip(rows.tolist(), step1.tolist(), strict=True):
+                if status[row] == "projected" and s1 > SOLVED_TOL:
+                    status[row] = "softened"
+        self.last_rows = {"hosts": hosts, "normals": normals, "rhs": rhs}
+        return out, status, slack, qp_s
+
+
+class ShieldedPolicy(Policy):
+    """Any policy behind the shield: ``act`` asks the inner policy, then filters its actions.
+
+    ``last_info[agent]`` holds the shield's telemetry plus the inner policy's (keys that clash
+    with the shield's are kept with an ``inner_`` prefix).
+    """
+
+    def __init__(self, policy: Policy, shield: VOShield | None = None) -> None:
+        super().__init__()
+        self.policy = policy
+        self.shield = shield if shield is not None else VOShield()
+        self.name = f"{policy.name}+shield"
+
+    def reset(self, env, seed: int | None = None) -> None:
+        super().reset(env, seed)
+        self.policy.reset(env, seed)
+        self.shield.reset(env, seed)
+
+    def act(self, observations, infos):
+        proposals = self.policy.act(observations, infos)
+        actions = self.shield.filter(proposals, infos)
+        inner = self.policy.last_info or {}
+        info = {}
+        for a, tele in self.shield.last_info.items():
+            merged = dict(tele)
+            for key, value in inner.get(a, {}).items():
+                merged[key if key not in tele else f"inner_{key}"] = value
+            info[a] = merged
+        self.last_info = info
+        return actions
+
+
+class ShieldWrapper(BaseParallelWrapper):
+    """PettingZoo ParallelEnv wrapper that passes every action through a :class:`VOShield`.
+
+    ``step(actions)`` filters the (physical, m/s^2) actions with the infos of the previous
+    ``reset``/``step``, steps the env with the safe ones and puts the shield's telemetry in
+    ``infos[agent]["shield"]``. With ``intervention_penalty = c > 0`` (default 0: rewards are
+    untouched) each agent's reward is reduced by ``c * correction`` (m/s^2), so a learner is
+    told how much the shield had to change its action; it changes only when the shield
+    intervenes. Sits below any action-scaling wrapper (the shield needs physical units). Plain
+    attributes only, so it pickles with the env.
+    """
+
+    def __init__(self, env: ParallelEnv, shield: VOShield | None = None, intervention_penalty: float = 0.0):
+        super().__init__(env)
+        if not np.isfinite(intervention_penalty) or intervention_penalty < 0:
+            raise ValueError(f"intervention_penalty must be a number >= 0, got {intervention_penalty!r}")
+        self.shield = shield if shield is not None else VOShield()
+        self.intervention_penalty = float(intervention_penalty)
+        self.last_infos: dict[str, dict] = {}
+
+    def reset(self, seed: int | None = None, options: dict | None = None):
+        observations, infos = self.env.reset(seed=seed, options=options)
+        self.shield.reset(self.env, seed)
+        self.last_infos = infos
+        return observations, infos
+
+    def step(self, actions: dict[str, Any]):
+        if not isinstance(actions, dict):
+            kind = type(actions).__name__
+            raise ValueError(f"actions must be a dict from agent name to a (2,) array, got {kind}")
+        known = {a: u for a, u in actions.items() if a in self.last_infos}
+        safe = dict(actions)  # unknown agents: let the env raise its own error
+        if known:
+            safe.update(self.shield.filter(known, self.last_infos))
+        observations, rewards, terminations, truncations, infos = self.env.step(safe)
+        for a, tele in self.shield.last_info.items() if known else ():
+            if a in infos:
+                infos[a]["shield"] = tele
+            if self.intervention_penalty and tele["intervened"] and a in rewards:
+                rewards[a] = float(rewards[a]) - self.intervention_penalty * tele["correction"]
+        self.last_infos = infos
+        return observations, rewards, terminations, truncations, infos
