@@ -112,8 +112,7 @@ def feed_tracker(
 ) -> None:
     """Feed one step's measurements to a team tracker; refresh the radius/"also avoids" lookups.
 
-    The same bookkeeping as ``MPCBase._track`` (VO-MPC), as a function so that the safety
-    shield shares it.
+    Shared by the VO-MPC (``MPCBase._track``) and the safety shield.
 
     Args:
         tracker: a :class:`baselines.estimation.TeamTracker`.

@@ -39,7 +39,7 @@ import numpy as np
 from baselines.estimation import BatchTeamTracker, FilterpyTeamTracker, cv_horizon, cv_process_noise
 from baselines.mpc_qp import CvxpyTrackingQP, DenseTrackingQP, QPData
 from baselines.policy import Policy
-from baselines.vo_constraints import VOConstraintBuilder, gather_neighbors
+from baselines.vo_constraints import VOConstraintBuilder, feed_tracker, gather_neighbors
 from vo_env.noise import NoiseSpec
 
 
@@ -207,16 +207,7 @@ class MPCBase(Policy):
     # ------------------------------------------------------------------ pieces
     def _track(self, agents: list[str], hosts: np.ndarray, infos: dict) -> None:
         """Feed this step's measurements to the Kalman filters; remember radii and activity."""
-        ids = [infos[a]["neighbors"]["ids"] for a in agents]
-        counts = [len(x) for x in ids]
-        observers = np.repeat(hosts, counts)
-        targets = np.concatenate(ids) if ids else np.zeros(0, int)
-        z = np.concatenate([infos[a]["neighbors"]["states"] for a in agents]).reshape(-1, 4)
-        self.tracker.update(observers, targets.astype(int), z)
-        if len(targets):
-            self._radii[targets] = np.concatenate([infos[a]["neighbors"]["radii"] for a in agents])
-            nbs = [infos[a]["neighbors"] for a in agents]
-            self._active[targets] = np.concatenate([nb.get("active", nb["is_agent"]) for nb in nbs])
+        feed_tracker(self.tracker, hosts, [infos[a]["neighbors"] for a in agents], self._radii, self._active)
 
     def _host_predictions(self, hosts: np.ndarray, x0: np.ndarray) -> np.ndarray:
         """(A, N+1, 4): previous plans shifted by one step and re-anchored at the measured state."""

@@ -66,6 +66,7 @@ from baselines.evaluation import EvalSpec, run_episode, summarize, wilson_interv
 from baselines.experiments import Cell, CellStore, canonical  # noqa: E402
 from vo_env import geometry, plotting  # noqa: E402
 from vo_env.files import atomic_write_json, atomic_write_text  # noqa: E402
+from vo_env.provenance import cpu_model  # noqa: E402
 
 PARTS = ("figures", "table", "timing", "calibration")
 FIGURE_SCENARIOS = ("paper1", "paper2", "paper3", "paper4")
@@ -436,14 +437,7 @@ def _image(path: Path, out: Path, alt: str) -> str:
 
 
 def machine_info() -> dict[str, Any]:
-    cpu = platform.processor() or platform.machine()
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.lower().startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
+    cpu = cpu_model()
     commit = "unknown"
     try:
         res = subprocess.run(

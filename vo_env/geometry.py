@@ -32,7 +32,6 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.special import erfcinv
 
 __all__ = [
-    "truncated_half_plane",
     "Cone",
     "choose_side",
     "clearance",
@@ -42,6 +41,7 @@ __all__ = [
     "pairwise_distances",
     "ray_hits_disc",
     "side_normal",
+    "truncated_half_plane",
     "velocity_constraint",
 ]
 
