@@ -3,10 +3,10 @@
 The same cost, horizon, Kalman-filter estimator, solver and slack penalty as the VO-MPC; the
 collision constraint is position-level and has no covariance term::
 
-    a_k . (p_i^k - p_j^k) >= r_i + r_j - s        for every neighbour j and step k = 1..N
+    a . (p_i^k - p_j^k) >= r_i + r_j - s        for every neighbour j and step k = 1..N
 
-with ``a_k`` the unit vector from the neighbour's predicted position to the host's position on
-the previous plan (a separating hyperplane fixed before the solve, so the QP stays convex).
+with ``a`` the unit vector from the neighbour's estimated position to the host's, fixed before
+the solve for the whole horizon (a separating hyperplane, so the QP stays convex).
 """
 
 from __future__ import annotations
@@ -26,9 +26,13 @@ class DeterministicMPC(MPCBase):
 
     def _rows(self, hosts, host, radius, nb):
         p_j = nb.mean[:, :, 1:, :2]  # (A, K, N, 2)
-        diff = host[:, None, 1:, :2] - p_j
+        # one hyperplane per neighbour, from the current positions: computed per step from the
+        # predictions, it flips wherever the neighbour's constant-velocity prediction runs through
+        # the host's plan (head-on), demanding the opposite side and making the QP infeasible
+        diff = host[:, None, 0, :2] - nb.mean[:, :, 0, :2]  # (A, K, 2)
         dist = np.linalg.norm(diff, axis=-1, keepdims=True)
-        a = np.where(dist > 1e-12, diff / np.maximum(dist, 1e-12), np.array([1.0, 0.0]))
+        a0 = np.where(dist > 1e-12, diff / np.maximum(dist, 1e-12), np.array([1.0, 0.0]))
+        a = np.broadcast_to(a0[:, :, None, :], p_j.shape)
         G = np.zeros((*a.shape[:-1], 1, 4))
         G[..., 0, :2] = a
         h = np.einsum("aknd,aknd->akn", a, p_j) + (radius[:, None] + nb.radii)[:, :, None]

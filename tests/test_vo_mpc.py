@@ -127,3 +127,12 @@ def test_paper_mode_and_det_mpc_run_and_report_slack():
 def test_bad_options_are_rejected(options, message):
     with pytest.raises(ValueError, match=message):
         make_policy("vo-mpc", **options)
+
+
+def test_det_mpc_keeps_its_hyperplane_on_a_head_on_swap():
+    # regression: per-step hyperplanes from the predictions flipped mid-horizon (head-on), the QP
+    # became infeasible and the agents collided even without noise
+    row = run_episode(_swap(0.6, noise_scale=0.0), make_policy("det-mpc"), 0)
+    assert row["min_distance"] >= 0.2 - 1e-4  # the buggy version reached 0.046 m
+    row = run_episode(_swap(0.6, noise_scale=1.0), make_policy("det-mpc"), 0)
+    assert row["success"]
