@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import math
 import multiprocessing as mp
+import sys
 import time
 from collections.abc import Callable, Iterable
 from dataclasses import asdict, dataclass, field
@@ -150,7 +151,9 @@ def evaluate(
                 row["episode"] = index
                 done(index, row)
         else:
-            ctx = mp.get_context("fork")
+            # fork is cheapest, but a parent that has loaded torch (a PPO policy) deadlocks its
+            # forked children in torch's thread pools: start those workers from a fresh server
+            ctx = mp.get_context("forkserver" if "torch" in sys.modules else "fork")
             with ctx.Pool(workers, initializer=_worker_init, initargs=(spec,)) as pool:
                 for index, row in pool.imap_unordered(_worker_run, todo):
                     done(index, row)

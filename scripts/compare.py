@@ -1,0 +1,140 @@
+#!/usr/bin/env python
+"""Compare learned policies and planners, with and without the safety shield, on the same seeds.
+
+Policies (default): ``goal``, ``goal+shield``, ``ppo:MODEL``, ``ppo+shield:MODEL``, ``vo-mpc``,
+``orca``; scenarios: the 6-agent circle, an 8-agent crossing and a 6-agent swap crossed by 3
+non-cooperative movers, at noise 1. Writes under ``--out`` (default ``results/compare/``) a
+markdown report with the table (success rate with its 95% interval, goal rate, mean time to
+goal, intervention rate, compute time per agent-step) and a plot of one shielded episode with
+the shield's interventions marked. Resumable like ``scripts/reproduce_paper.py``: every finished
+episode is appended to ``cells/<cell>.jsonl`` and skipped on the next run.
+
+Examples::
+
+    python scripts/compare.py --workers 2                 # >= 100 episodes per cell (long)
+    python scripts/compare.py --quick                     # a smoke run
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from datetime import datetime, timezone
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from baselines.evaluation import EvalSpec, run_episode, summarize
+from baselines.experiments import Cell, CellStore
+from vo_env import plotting
+from vo_env.files import atomic_write_text
+from vo_env.provenance import cpu_model
+
+ROOT = Path(__file__).resolve().parents[1]
+SCENARIOS = {
+    "circle6": {"scenario": "circle", "n_agents": 6},
+    "crossing8": {"scenario": "crossing", "n_agents": 8},
+    "movers6": {"scenario": "movers", "n_agents": 6},
+}
+
+
+def parse_args(argv=None) -> argparse.Namespace:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--out", type=Path, default=Path("results/compare"))
+    p.add_argument("--model", default=str(ROOT / "models/ppo_circle6.zip"), help="SB3 model (trusted file)")
+    p.add_argument("--policies", help="comma-separated policy names (default: the six above)")
+    p.add_argument("--scenarios", default=",".join(SCENARIOS), help=f"from {', '.join(SCENARIOS)}")
+    p.add_argument("--episodes", type=int, default=100)
+    p.add_argument("--noise", type=float, default=1.0)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--max-steps", type=int, help="override the scenarios' step limit")
+    p.add_argument("--workers", type=int, default=2)
+    p.add_argument("--quick", action="store_true", help="2 episodes of 40 steps per cell")
+    p.add_argument("--quiet", action="store_true")
+    args = p.parse_args(argv)
+    if args.quick:
+        args.episodes, args.max_steps = 2, args.max_steps or 40
+    if args.episodes < 1:
+        p.error("--episodes must be >= 1")
+    unknown = set(args.scenarios.split(",")) - set(SCENARIOS)
+    if unknown:
+        p.error(f"unknown scenario(s) {sorted(unknown)}; choose from {', '.join(SCENARIOS)}")
+    return args
+
+
+def cells(args) -> list[Cell]:
+    policies = args.policies or f"goal,goal+shield,ppo:{args.model},ppo+shield:{args.model},vo-mpc,orca"
+    out = []
+    for scenario in args.scenarios.split(","):
+        env = {**SCENARIOS[scenario], "noise_scale": args.noise}
+        if args.max_steps:
+            env["max_steps"] = args.max_steps
+        out += [Cell(EvalSpec(p, env), args.episodes, args.seed, label="cmp") for p in policies.split(",")]
+    return out
+
+
+def table(store: CellStore, all_cells: list[Cell]) -> str:
+    def f(v, fmt):
+        return "-" if v is None else format(v, fmt)
+
+    lines = ["| scenario | policy | episodes | success (95% CI) | goal rate | mean time to goal [s] "
+             "| intervention rate | ms per agent-step |", "|---|---|---|---|---|---|---|---|"]  # fmt: skip
+    for cell in all_cells:
+        rows = store.rows(cell)
+        if not rows:
+            continue
+        s = summarize(rows)
+        lo, hi = s["success_ci95"]
+        name = cell.spec.policy.replace(str(ROOT) + "/", "")
+        scenario = next(
+            k for k, v in SCENARIOS.items() if all(cell.spec.env_options.get(a) == b for a, b in v.items())
+        )
+        success = f"{s['success_rate']:.2f} ({lo:.2f}-{hi:.2f})"
+        timing = [f(s["mean_time_to_goal"], ".2f"), f(s.get("intervention_rate"), ".3f"), f(s["solve_ms_median"], ".3f")]
+        cols = [scenario, f"`{name}`", str(s["episodes"]), success, f"{s['goal_rate']:.2f}", *timing]
+        lines.append("| " + " | ".join(cols) + " |")
+    return "\n".join(lines)
+
+
+def shield_plot(args, out: Path) -> Path:
+    """One shielded goal-tracker episode on the circle, interventions marked."""
+    spec = EvalSpec("goal+shield", {**SCENARIOS["circle6"], "noise_scale": args.noise, "record": True,
+                                    **({"max_steps": args.max_steps} if args.max_steps else {})})  # fmt: skip
+    env, policy = spec.make_env(), spec.make_policy()
+    run_episode(env, policy, args.seed, log_markers=True)
+    title = f"goal+shield on circle6, noise x{args.noise:g}, seed {args.seed}"
+    return plotting.plot_trajectories(
+        env.episode_log.arrays(), out / "figures/shield_interventions.png", title
+    )
+
+
+def main(argv=None) -> int:
+    args = parse_args(argv)
+    all_cells = cells(args)
+    try:
+        for cell in all_cells:  # fail on a bad policy, model or option before any work
+            cell.spec.make_policy()
+    except (ValueError, FileNotFoundError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    store = CellStore(args.out / "cells")
+    try:
+        store.run(all_cells, workers=args.workers, progress=not args.quiet, desc="compare")
+    finally:
+        figure = shield_plot(args, args.out)
+        report = "\n".join([
+            "# Learned policies and planners, with and without the shield", "",
+            f"{datetime.now(timezone.utc):%Y-%m-%d %H:%M} UTC, {cpu_model()}, noise x{args.noise:g}, "
+            f"seeds {args.seed}..{args.seed + args.episodes - 1} per cell.", "",
+            f"Command: `python scripts/compare.py {' '.join(sys.argv[1:] if argv is None else argv)}`", "",
+            table(store, all_cells), "",
+            f"![shield interventions]({figure.relative_to(args.out)})", "",
+        ])  # fmt: skip
+        atomic_write_text(args.out / "report.md", report)
+        print(table(store, all_cells))
+        print(f"wrote {args.out / 'report.md'}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
