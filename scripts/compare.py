@@ -90,7 +90,8 @@ def table(store: CellStore, all_cells: list[Cell]) -> str:
             k for k, v in SCENARIOS.items() if all(cell.spec.env_options.get(a) == b for a, b in v.items())
         )
         success = f"{s['success_rate']:.2f} ({lo:.2f}-{hi:.2f})"
-        timing = [f(s["mean_time_to_goal"], ".2f"), f(s.get("intervention_rate"), ".3f"), f(s["solve_ms_median"], ".3f")]
+        ttg, rate = f(s["mean_time_to_goal"], ".2f"), f(s.get("intervention_rate"), ".3f")
+        timing = [ttg, rate, f(s["solve_ms_median"], ".3f")]
         cols = [scenario, f"`{name}`", str(s["episodes"]), success, f"{s['goal_rate']:.2f}", *timing]
         lines.append("| " + " | ".join(cols) + " |")
     return "\n".join(lines)
