@@ -72,7 +72,16 @@ from pettingzoo.utils.wrappers import BaseParallelWrapper
 from baselines.estimation import BatchTeamTracker, FilterpyTeamTracker, cv_horizon, cv_process_noise
 from baselines.mpc_qp import DEFAULT_RHO, DenseTrackingQP, QPData
 from baselines.policy import Policy
-from baselines.vo_constraints import VOConstraintBuilder, feed_tracker, gather_neighbors
+from baselines.vo_constraints import (
+    DEFAULT_MAX_NEIGHBORS,
+    DEFAULT_RESPONSIBILITY,
+    DEFAULT_SAFETY_MARGIN,
+    DEFAULT_SENSING_RADIUS,
+    DEFAULT_TIME_HORIZON,
+    VOConstraintBuilder,
+    feed_tracker,
+    gather_neighbors,
+)
 from vo_env.noise import NoiseSpec
 
 try:
@@ -159,12 +168,12 @@ class VOShield:
         delta: float = 0.1,
         mode: str = "one-sided",
         kappa_cov: str = "relative",
-        time_horizon: float = 1.0,
-        safety_margin: float = 0.05,
+        time_horizon: float = DEFAULT_TIME_HORIZON,
+        safety_margin: float = DEFAULT_SAFETY_MARGIN,
         position_uncertainty: bool = True,
-        responsibility: float = 0.5,
-        sensing_radius: float = 2.0,
-        max_neighbors: int = 8,
+        responsibility: float = DEFAULT_RESPONSIBILITY,
+        sensing_radius: float = DEFAULT_SENSING_RADIUS,
+        max_neighbors: int = DEFAULT_MAX_NEIGHBORS,
         horizon: int = 1,
         noise: NoiseSpec | None = None,
         tracker: str = "batch",

@@ -25,6 +25,14 @@ MODES = ("one-sided", "paper")
 KAPPA_COVS = ("relative", "paper")
 _FAR = 1e6  # padding slots sit this far away (never constraining)
 
+#: The settings the VO-MPC and the shield default to (chosen by measurement on paper4, see the
+#: README); one place, so the shield always filters with the planner's constraints.
+DEFAULT_TIME_HORIZON = 1.0  # s
+DEFAULT_SAFETY_MARGIN = 0.05  # m
+DEFAULT_RESPONSIBILITY = 0.5
+DEFAULT_SENSING_RADIUS = 2.0  # m
+DEFAULT_MAX_NEIGHBORS = 8
+
 
 @dataclass
 class NeighborSet:

@@ -39,7 +39,16 @@ import numpy as np
 from baselines.estimation import BatchTeamTracker, FilterpyTeamTracker, cv_horizon, cv_process_noise
 from baselines.mpc_qp import CvxpyTrackingQP, DenseTrackingQP, QPData
 from baselines.policy import Policy
-from baselines.vo_constraints import VOConstraintBuilder, feed_tracker, gather_neighbors
+from baselines.vo_constraints import (
+    DEFAULT_MAX_NEIGHBORS,
+    DEFAULT_RESPONSIBILITY,
+    DEFAULT_SAFETY_MARGIN,
+    DEFAULT_SENSING_RADIUS,
+    DEFAULT_TIME_HORIZON,
+    VOConstraintBuilder,
+    feed_tracker,
+    gather_neighbors,
+)
 from vo_env.noise import NoiseSpec
 
 
@@ -73,8 +82,8 @@ class MPCBase(Policy):
         Q: Any = None,
         R: Any = None,
         v_max: float = 10.0,
-        sensing_radius: float = 2.0,
-        max_neighbors: int = 8,
+        sensing_radius: float = DEFAULT_SENSING_RADIUS,
+        max_neighbors: int = DEFAULT_MAX_NEIGHBORS,
         solver: str = "dense",
         tracker: str = "batch",
         accel_psd: float = 1.0,
@@ -264,10 +273,10 @@ class VOMPC(MPCBase):
         delta: float = 0.1,
         mode: str = "one-sided",
         kappa_cov: str = "relative",
-        time_horizon: float = 1.0,
-        safety_margin: float = 0.05,
+        time_horizon: float = DEFAULT_TIME_HORIZON,
+        safety_margin: float = DEFAULT_SAFETY_MARGIN,
         position_uncertainty: bool = True,
-        responsibility: float = 0.5,
+        responsibility: float = DEFAULT_RESPONSIBILITY,
         **kwargs: Any,
     ) -> None:
         self._builder_options = dict(delta=delta, mode=mode, kappa_cov=kappa_cov, time_horizon=time_horizon,
