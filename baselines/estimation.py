@@ -16,11 +16,15 @@ Model (shared by both implementations, see :func:`cv_transition`, :func:`cv_proc
   the second covers what the model cannot know: neighbours manoeuvre (they plan and avoid), and
   their inputs are hidden from the observer. ``accel_psd`` (m^2/s^3) is the spectral density of
   that unknown acceleration: the model lets a neighbour's velocity drift by a standard deviation
-  of ``sqrt(accel_psd * t)``, i.e. about 1 m/s within one second for the default 1.0, the
-  order of the velocity changes of agents that cross at ~1 m/s and swerve to avoid each other.
-  With the paper's noise (s = 1, dt = 0.05 s) the steady-state standard deviations are then
-  0.034 m and 0.18 m/s (raw measurement: 0.1 m and 0.22 m/s); with ``accel_psd = 0`` (an exact
-  CV model, right for the non-cooperative constant-velocity obstacles) 0.030 m and 0.043 m/s;
+  of ``sqrt(accel_psd * t)``, i.e. about 5 m/s within one second for the default 25, the
+  environment's acceleration bound (5 m/s^2 per axis): planning neighbours do brake and swerve
+  that hard in a crowd. A smaller value (1.0 was the first default) makes the filter lag behind
+  such manoeuvres while reporting a small covariance, and the chance constraints then trust a
+  biased estimate: on paper scenario 4 at noise 4, 100 seeds, VO-MPC collision-free rose from
+  75 to 98 episodes with 25 instead of 1 (README). With the paper's noise (s = 1,
+  dt = 0.05 s) the steady-state standard deviations are 0.043 m and 0.22 m/s (1.0: 0.034 m and
+  0.18 m/s; raw measurement: 0.1 m and 0.22 m/s); with ``accel_psd = 0`` (an exact CV model,
+  right for the non-cooperative constant-velocity obstacles) 0.030 m and 0.043 m/s;
 * measurement ``z = x + v``, ``v ~ N(0, R)``, ``H = I``, with
   ``R = noise.measurement_covariance() + MEASUREMENT_FLOOR * I``. The tiny floor keeps ``S = P + R``
   invertible when the noise scale is 0 (exact measurements) and is negligible otherwise.
@@ -69,7 +73,7 @@ __all__ = [
 ]
 
 #: Spectral density (m^2/s^3) of the unknown acceleration of a tracked neighbour.
-DEFAULT_ACCEL_PSD = 1.0
+DEFAULT_ACCEL_PSD = 25.0  # m^2/s^3, see the module docstring
 #: Consecutive missed steps a track survives (predict only) before it is dropped.
 DEFAULT_MAX_MISSED = 5
 #: Added to the diagonal of the measurement covariance R so that noise scale 0 stays well posed.

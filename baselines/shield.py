@@ -69,7 +69,13 @@ import numpy as np
 from pettingzoo import ParallelEnv
 from pettingzoo.utils.wrappers import BaseParallelWrapper
 
-from baselines.estimation import BatchTeamTracker, FilterpyTeamTracker, cv_horizon, cv_process_noise
+from baselines.estimation import (
+    DEFAULT_ACCEL_PSD,
+    BatchTeamTracker,
+    FilterpyTeamTracker,
+    cv_horizon,
+    cv_process_noise,
+)
 from baselines.mpc_qp import DEFAULT_RHO, DenseTrackingQP, QPData
 from baselines.policy import Policy
 from baselines.vo_constraints import (
@@ -177,7 +183,7 @@ class VOShield:
         horizon: int = 1,
         noise: NoiseSpec | None = None,
         tracker: str = "batch",
-        accel_psd: float = 1.0,
+        accel_psd: float = DEFAULT_ACCEL_PSD,
         prediction_accel_psd: float = 0.1,
         rho: float = DEFAULT_RHO,
         v_max: float = 10.0,

@@ -32,6 +32,7 @@ DEFAULT_SAFETY_MARGIN = 0.05  # m
 DEFAULT_RESPONSIBILITY = 0.5
 DEFAULT_SENSING_RADIUS = 2.0  # m
 DEFAULT_MAX_NEIGHBORS = 8
+DEFAULT_HEAD_ON_BAND = 1.0  # fraction of r_i + r_j
 
 
 @dataclass
@@ -154,6 +155,8 @@ class VOConstraintBuilder:
             position error along the line of centres.
         responsibility: share of the correction a host takes toward neighbours that also avoid
             (1: the paper's full responsibility; 0.5: reciprocal, as in RVO/ORCA).
+        head_on_band: one-sided mode: collision courses whose miss distance is below this
+            fraction of the combined radius pass on the right (:func:`choose_side`).
     """
 
     def __init__(
@@ -167,6 +170,7 @@ class VOConstraintBuilder:
         safety_margin: float = 0.0,
         position_uncertainty: bool = True,
         responsibility: float = 1.0,
+        head_on_band: float = 0.0,
     ) -> None:
         if mode not in MODES:
             raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
@@ -186,6 +190,9 @@ class VOConstraintBuilder:
         self.safety_margin = float(safety_margin)
         self.position_uncertainty = bool(position_uncertainty)
         self.responsibility = float(responsibility)
+        if not np.isfinite(head_on_band) or head_on_band < 0:
+            raise ValueError(f"head_on_band must be a finite number >= 0, got {head_on_band!r}")
+        self.head_on_band = float(head_on_band)
         self.rows_per_neighbor = 2 if mode == "paper" else 1
         step_v = noise.step_covariance(self.dt)[2:, 2:]
         self._self_v = noise.self_measurement_covariance()[2:, 2:]
@@ -258,7 +265,7 @@ class VOConstraintBuilder:
 
     def _sides(self, hosts, nb: NeighborSet, v_rel, p_ij, r) -> np.ndarray:
         """Side per (host, slot): ORCA's sign rule, kept while the previous plan is on it."""
-        side = choose_side(v_rel, p_ij, r)
+        side = choose_side(v_rel, p_ij, r, head_on_band=self.head_on_band)
         ids = np.where(nb.valid, nb.ids, 0)
         prev = self.sides[hosts[:, None], ids]
         cone = collision_cone(p_ij, r)

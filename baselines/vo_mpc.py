@@ -36,10 +36,17 @@ from typing import Any
 
 import numpy as np
 
-from baselines.estimation import BatchTeamTracker, FilterpyTeamTracker, cv_horizon, cv_process_noise
+from baselines.estimation import (
+    DEFAULT_ACCEL_PSD,
+    BatchTeamTracker,
+    FilterpyTeamTracker,
+    cv_horizon,
+    cv_process_noise,
+)
 from baselines.mpc_qp import CvxpyTrackingQP, DenseTrackingQP, QPData
 from baselines.policy import Policy
 from baselines.vo_constraints import (
+    DEFAULT_HEAD_ON_BAND,
     DEFAULT_MAX_NEIGHBORS,
     DEFAULT_RESPONSIBILITY,
     DEFAULT_SAFETY_MARGIN,
@@ -64,7 +71,8 @@ class MPCBase(Policy):
         max_neighbors: K, the number of (nearest) neighbours constrained per agent.
         solver: ``"dense"`` (condensed QP + DAQP, default) or ``"cvxpy"`` (CVXPY + Clarabel).
         tracker: ``"batch"`` (vectorised KF, default) or ``"filterpy"`` (one filterpy KF each).
-        accel_psd: the Kalman filters' unknown-acceleration spectral density, m^2/s^3.
+        accel_psd: the Kalman filters' unknown-acceleration spectral density, m^2/s^3
+            (default 25: the env's 5 m/s^2 bound; see :mod:`baselines.estimation`).
         prediction_accel_psd: the same for the open-loop horizon prediction of neighbours.
         noise: the planner's noise model; default: the environment's (a perfect model).
         rho: L1 slack penalty weight.
@@ -86,7 +94,7 @@ class MPCBase(Policy):
         max_neighbors: int = DEFAULT_MAX_NEIGHBORS,
         solver: str = "dense",
         tracker: str = "batch",
-        accel_psd: float = 1.0,
+        accel_psd: float = DEFAULT_ACCEL_PSD,
         prediction_accel_psd: float = 0.1,
         noise: NoiseSpec | None = None,
         rho: float | None = None,
@@ -262,6 +270,8 @@ class VOMPC(MPCBase):
         position_uncertainty: inflate r_i + r_j by the position-error quantile (default on).
         responsibility: share of the avoidance taken toward agents that also avoid (default 0.5,
             reciprocal; 1 is the paper's full responsibility).
+        head_on_band: collision courses passing closer than this fraction of r_i + r_j pass on
+            the right (default 1: every collision course; 0: the sign rule alone).
         The defaults were chosen by measurement on the paper's scenario 4 (README).
         **kwargs: see :class:`MPCBase`.
     """
@@ -277,11 +287,12 @@ class VOMPC(MPCBase):
         safety_margin: float = DEFAULT_SAFETY_MARGIN,
         position_uncertainty: bool = True,
         responsibility: float = DEFAULT_RESPONSIBILITY,
+        head_on_band: float = DEFAULT_HEAD_ON_BAND,
         **kwargs: Any,
     ) -> None:
         self._builder_options = dict(delta=delta, mode=mode, kappa_cov=kappa_cov, time_horizon=time_horizon,
                                      safety_margin=safety_margin, position_uncertainty=position_uncertainty,
-                                     responsibility=responsibility)  # fmt: skip
+                                     responsibility=responsibility, head_on_band=head_on_band)  # fmt: skip
         # validate now (clear errors at construction), rebuilt with the env's noise at reset
         probe = VOConstraintBuilder(NoiseSpec(), 0.05, **self._builder_options)
         self.rows_per_neighbor = probe.rows_per_neighbor

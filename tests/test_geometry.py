@@ -272,6 +272,27 @@ def test_choose_side_pair_consistency(v: np.ndarray, p: np.ndarray, r: float) ->
     np.testing.assert_allclose(n_j, -n_i, atol=1e-12)
 
 
+@PROPS
+@given(v=vec, p=vec, r=radius, band=st.floats(0.0, 2.0))
+def test_head_on_band_keeps_pair_consistency(v: np.ndarray, p: np.ndarray, r: float, band: float) -> None:
+    """With the head-on band too, the neighbour (-p, -v) picks the same index."""
+    assume(np.linalg.norm(p) > 1e-6)
+    assert choose_side(v, p, r, head_on_band=band) == choose_side(-v, -p, r, head_on_band=band)
+
+
+def test_head_on_band_hand_cases() -> None:
+    p, r = [2.0, 0.0], 0.5
+    # miss distance |p x v| / |v| of v = (1, 0.1): 2 * 0.1 / 1.005 = 0.199 m
+    assert choose_side([1.0, 0.1], p, r) == 2  # sign rule: CCW of p
+    assert choose_side([1.0, 0.1], p, r, head_on_band=1.0) == 1  # 0.199 < 1.0 * 0.5: pass right
+    assert choose_side([1.0, 0.1], p, r, head_on_band=0.3) == 2  # 0.199 > 0.3 * 0.5: sign rule
+    assert choose_side([1.0, 1.0], p, r, head_on_band=1.0) == 2  # miss 1.41 m: not a collision course
+    assert choose_side([-1.0, 0.1], p, r, head_on_band=1.0) == 2  # moving apart: the sign rule
+    assert choose_side([-1.0, -0.1], p, r, head_on_band=1.0) == 1
+    with pytest.raises(ValueError, match="head_on_band"):
+        choose_side([1.0, 0.0], p, r, head_on_band=-1.0)
+
+
 @pytest.mark.parametrize("angle", [0.0, 0.7, 2.0, -1.3])
 def test_head_on_both_pass_on_their_right(angle: float) -> None:
     """Mirrored head-on: i at origin heading toward j, j heading toward i, speeds equal."""

@@ -213,7 +213,9 @@ def kappa(normals: ArrayLike, cov: ArrayLike, delta: ArrayLike) -> FloatArray:
     return np.sqrt(2.0 * q) * erfcinv(2.0 * d)
 
 
-def choose_side(v_ij: ArrayLike, p_ij: ArrayLike, r: ArrayLike, eps: float = 1e-9) -> IntArray:
+def choose_side(
+    v_ij: ArrayLike, p_ij: ArrayLike, r: ArrayLike, eps: float = 1e-9, head_on_band: float = 0.0
+) -> IntArray:
     """One-sided mode's side rule (ORCA's sign rule), int array (...) in {1, 2}.
 
     With ``s = p_x v_y - p_y v_x``: ``s > eps |p||v|`` means ``v_ij`` is rotated counter-clockwise
@@ -226,16 +228,33 @@ def choose_side(v_ij: ArrayLike, p_ij: ArrayLike, r: ArrayLike, eps: float = 1e-
     the cone is already strictly feasible for its side. The rule is consistent between the two
     agents of a pair: ``s`` is invariant under ``(p, v) -> (-p, -v)`` and ``N_k(-p) = -N_k(p)``,
     so the neighbour picks the same index and imposes the *same* half-plane on ``v_ij``; in a
-    symmetric head-on encounter both pass on their right. ``r`` does not affect the choice; it is
-    accepted for a uniform signature. ``eps`` is a relative tolerance.
+    symmetric head-on encounter both pass on their right. ``eps`` is a relative tolerance.
+
+    ``head_on_band`` (a fraction of ``r``, default 0) widens the tie: an approaching pair
+    (``p . v > 0``) whose straight-line miss distance ``|s| / |v|`` is below ``head_on_band * r``
+    counts as head-on and passes on the right. Under noise the sign of ``s`` in a near head-on
+    encounter is a coin toss *per agent* (each uses its own estimate of the other), and two
+    agents that pick different sides push their relative velocity toward opposite legs and
+    swerve the same way; a band of ``1`` (the whole cone: every collision course passes on the
+    right, the rule of the road) moves the decision boundary to the legs, where a disagreement
+    costs least. The band keeps the pair consistency (``|s| / |v|`` and ``p . v`` are invariant
+    too) but not the margin maximisation inside the band.
     """
     v = _as_vec(v_ij, "v_ij")
     p = _as_vec(p_ij, "p_ij")
     _as_radius(r)
+    rr = _as_radius(r)
+    if not np.isfinite(head_on_band) or head_on_band < 0:
+        raise ValueError(f"head_on_band must be a finite number >= 0, got {head_on_band!r}")
     s = _cross(p, v)
-    tol = eps * np.hypot(p[..., 0], p[..., 1]) * np.hypot(v[..., 0], v[..., 1])
+    speed = np.hypot(v[..., 0], v[..., 1])
+    tol = eps * np.hypot(p[..., 0], p[..., 1]) * speed
+    side = np.where(s > tol, 2, 1)
+    if head_on_band > 0:
+        head_on = (_dot(p, v) > 0) & (np.abs(s) < head_on_band * rr * speed)
+        side = np.where(head_on, 1, side)
     shape = np.broadcast_shapes(s.shape, np.shape(r))
-    return np.broadcast_to(np.where(s > tol, 2, 1).astype(np.int64), shape).copy()
+    return np.broadcast_to(side.astype(np.int64), shape).copy()
 
 
 def side_normal(cone: Cone, side: ArrayLike) -> FloatArray:
