@@ -9,8 +9,9 @@ interrupted run (Ctrl-C, a killed session) resumes where it stopped, and a repor
 rebuilt from the files alone.
 
 The key is readable and unique: ``<label>_<scenario>_<policy>_noise<s>_<hash>``, where the
-hash covers the policy name, policy options, environment options and base seed. Changing
-any option therefore makes a new cell instead of mixing results. If a ``.spec.json`` exists
+hash covers the policy name, policy options, the policy's resolved settings (defaults
+included, ``Policy.settings()``), environment options and base seed. Changing any option, or a
+default of the code, therefore makes a new cell instead of mixing results. If a ``.spec.json`` exists
 with a different identity (a hash collision or a hand-edited file) the cell is refused.
 
 Example::
@@ -25,8 +26,10 @@ Example::
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
+import math
 import re
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
@@ -37,12 +40,25 @@ from typing import Any
 from baselines.evaluation import EvalSpec, evaluate
 from vo_env.files import append_jsonl, atomic_write_json, read_jsonl
 
-__all__ = ["Cell", "CellMismatchError", "CellStatus", "CellStore", "canonical", "repair_jsonl"]
+__all__ = [
+    "Cell", "CellMismatchError", "CellStatus", "CellStore", "canonical", "policy_settings", "repair_jsonl",
+]
 
 
 def canonical(obj: Any) -> Any:
-    """JSON-stable form of ``obj`` (sorted keys, tuples as lists, NumPy scalars as numbers)."""
-    return json.loads(json.dumps(obj, sort_keys=True, default=_json_default))
+    """JSON-stable form of ``obj`` (sorted keys, tuples as lists, NumPy scalars as numbers,
+    non-finite floats as the strings ``"inf"``, ``"-inf"``, ``"nan"``: strict JSON files)."""
+    return _finite(json.loads(json.dumps(obj, sort_keys=True, default=_json_default)))
+
+
+def _finite(obj: Any) -> Any:
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return str(obj)
+    if isinstance(obj, dict):
+        return {k: _finite(v) for k, v in obj.items()}
+    if isinstance(obj, list):
+        return [_finite(v) for v in obj]
+    return obj
 
 
 def _json_default(o: Any):
@@ -51,6 +67,12 @@ def _json_default(o: Any):
     if hasattr(o, "item"):
         return o.item()
     return str(o)
+
+
+@functools.lru_cache(maxsize=256)
+def policy_settings(policy: str, options_json: str) -> dict[str, Any]:
+    """The resolved settings of ``make_policy(policy, **options)`` (cached; options as JSON)."""
+    return canonical(EvalSpec(policy, {}, json.loads(options_json)).make_policy().settings())
 
 
 def _slug(text: str) -> str:
@@ -74,15 +96,22 @@ class Cell:
     label: str = ""
 
     def identity(self) -> dict[str, Any]:
-        """What the results depend on (everything but the episode count)."""
-        return canonical(
-            {
-                "policy": self.spec.policy,
-                "policy_options": self.spec.policy_options,
-                "env_options": self.spec.env_options,
-                "seed": int(self.seed),
-            }
-        )
+        """What the results depend on (everything but the episode count).
+
+        Includes the policy's resolved settings (``Policy.settings()``) when it reports any, so
+        that a changed default makes a new cell rather than mixing old and new results.
+        """
+        identity = {
+            "policy": self.spec.policy,
+            "policy_options": self.spec.policy_options,
+            "env_options": self.spec.env_options,
+            "seed": int(self.seed),
+        }
+        options = json.dumps(canonical(self.spec.policy_options), sort_keys=True)
+        settings = policy_settings(self.spec.policy, options)
+        if settings:
+            identity["policy_settings"] = settings
+        return canonical(identity)
 
     @property
     def digest(self) -> str:

@@ -33,5 +33,14 @@ class Policy(ABC):
     def act(self, observations: dict[str, np.ndarray], infos: dict[str, dict]) -> dict[str, np.ndarray]:
         """Accelerations (2,) in m/s^2 for every agent in ``observations``."""
 
+    def settings(self) -> dict[str, Any]:
+        """Every setting that changes what the policy does, defaults resolved, JSON-able.
+
+        Saved experiment cells (:mod:`baselines.experiments`) put it in their identity, so a
+        changed default starts a new cell instead of silently mixing old and new results.
+        Empty (the default) records nothing beyond the policy's name and options.
+        """
+        return {}
+
     def clip(self, u: np.ndarray) -> np.ndarray:
         return np.clip(u, -self.accel_limit, self.accel_limit)

@@ -79,6 +79,7 @@ from baselines.estimation import (
 from baselines.mpc_qp import DEFAULT_RHO, DenseTrackingQP, QPData
 from baselines.policy import Policy
 from baselines.vo_constraints import (
+    DEFAULT_HEAD_ON_BAND,
     DEFAULT_MAX_NEIGHBORS,
     DEFAULT_RESPONSIBILITY,
     DEFAULT_SAFETY_MARGIN,
@@ -178,6 +179,7 @@ class VOShield:
         safety_margin: float = DEFAULT_SAFETY_MARGIN,
         position_uncertainty: bool = True,
         responsibility: float = DEFAULT_RESPONSIBILITY,
+        head_on_band: float = DEFAULT_HEAD_ON_BAND,
         sensing_radius: float = DEFAULT_SENSING_RADIUS,
         max_neighbors: int = DEFAULT_MAX_NEIGHBORS,
         horizon: int = 1,
@@ -191,7 +193,7 @@ class VOShield:
     ) -> None:
         self._builder_options = dict(delta=delta, mode=mode, kappa_cov=kappa_cov, time_horizon=time_horizon,
                                      safety_margin=safety_margin, position_uncertainty=position_uncertainty,
-                                     responsibility=responsibility)  # fmt: skip
+                                     responsibility=responsibility, head_on_band=head_on_band)  # fmt: skip
         VOConstraintBuilder(NoiseSpec(), 0.05, **self._builder_options)  # validate now
         for key, value in (("horizon", horizon), ("max_neighbors", max_neighbors)):
             if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
@@ -213,6 +215,22 @@ class VOShield:
         self.last_info: dict[str, dict[str, Any]] = {}
         self._qp: DenseTrackingQP | None = None
         self._qp_key: tuple | None = None
+
+    def settings(self) -> dict[str, Any]:
+        """Every setting that changes the filter, defaults resolved (see ``Policy.settings``)."""
+        return {
+            **self._builder_options,
+            "horizon": self.horizon,
+            "sensing_radius": self.sensing_radius,
+            "max_neighbors": self.max_neighbors,
+            "noise": None if self.model_noise is None else repr(self.model_noise),
+            "tracker": self.tracker_kind,
+            "accel_psd": self.accel_psd,
+            "prediction_accel_psd": self.prediction_accel_psd,
+            "rho": self.rho,
+            "v_max": self.v_max,
+            "control_weight": self.control_weight,
+        }
 
     # ------------------------------------------------------------------ episode set-up
     def reset(self, env, seed: int | None = None) -> None:
@@ -409,6 +427,9 @@ class ShieldedPolicy(Policy):
         self.policy = policy
         self.shield = shield if shield is not None else VOShield()
         self.name = f"{policy.name}+shield"
+
+    def settings(self) -> dict[str, Any]:
+        return {"policy": self.policy.settings(), "shield": self.shield.settings()}
 
     def reset(self, env, seed: int | None = None) -> None:
         super().reset(env, seed)

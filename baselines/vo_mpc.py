@@ -126,6 +126,24 @@ class MPCBase(Policy):
         self._solver = None
         self._solver_key: tuple | None = None
 
+    def settings(self) -> dict[str, Any]:
+        return {
+            "class": type(self).__name__,
+            "horizon": self.horizon,
+            "Q": _json_matrix(self.Q),
+            "R": _json_matrix(self.R),
+            "v_max": self.v_max,
+            "sensing_radius": self.sensing_radius,
+            "max_neighbors": self.max_neighbors,
+            "solver": self.solver_kind,
+            "tracker": self.tracker_kind,
+            "accel_psd": self.accel_psd,
+            "prediction_accel_psd": self.prediction_accel_psd,
+            "noise": None if self.model_noise is None else repr(self.model_noise),
+            "rho": self.rho,
+            "separate_slack_steps": self.separate_slack_steps,
+        }
+
     # ------------------------------------------------------------------ episode set-up
     def reset(self, env, seed: int | None = None) -> None:
         super().reset(env, seed)
@@ -288,8 +306,12 @@ class VOMPC(MPCBase):
         position_uncertainty: bool = True,
         responsibility: float = DEFAULT_RESPONSIBILITY,
         head_on_band: float = DEFAULT_HEAD_ON_BAND,
+        slack_urgency: float = 0.0,
         **kwargs: Any,
     ) -> None:
+        if not np.isfinite(slack_urgency) or slack_urgency < 0:
+            raise ValueError(f"slack_urgency must be a number >= 0 m, got {slack_urgency!r}")
+        self.slack_urgency = float(slack_urgency)
         self._builder_options = dict(delta=delta, mode=mode, kappa_cov=kappa_cov, time_horizon=time_horizon,
                                      safety_margin=safety_margin, position_uncertainty=position_uncertainty,
                                      responsibility=responsibility, head_on_band=head_on_band)  # fmt: skip
@@ -301,6 +323,9 @@ class VOMPC(MPCBase):
         if mode == "paper":
             self.name = "vo-mpc-paper"
 
+    def settings(self) -> dict[str, Any]:
+        return {**super().settings(), **self._builder_options, "slack_urgency": self.slack_urgency}
+
     def reset(self, env, seed=None) -> None:
         super().reset(env, seed)
         self.builder = VOConstraintBuilder(self.noise, self.dt, **self._builder_options)
@@ -311,7 +336,19 @@ class VOMPC(MPCBase):
         normals, rhs = self.builder.rows(hosts, host, radius, nb)
         G = np.zeros((*normals.shape[:-1], 4))
         G[..., 2:] = normals
+        if self.slack_urgency > 0:
+            # scale each neighbour's rows by its urgency: a softened problem then gives up the
+            # constraints of far neighbours before those of near ones (its slack costs more)
+            d = np.linalg.norm(nb.mean[:, :, 0, :2] - host[:, None, 0, :2], axis=-1)
+            gap = np.maximum(d - radius[:, None] - nb.radii, 1e-3)
+            w = np.clip(self.slack_urgency / gap, 1.0, 20.0)[:, :, None, None]
+            G[..., 2:] *= w[..., None]
+            rhs = rhs * w
         return G, rhs, nb.valid
+
+
+def _json_matrix(value: Any) -> Any:
+    return None if value is None else np.asarray(value, dtype=float).tolist()
 
 
 def _coast(x: np.ndarray, steps: int, dt: float) -> np.ndarray:

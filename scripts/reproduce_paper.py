@@ -17,6 +17,9 @@ Parts (``--only``, comma separated; default all):
   vo-mpc, vo-mpc-paper and orca, ``--episodes`` seeds per cell, beside the paper's numbers.
 * ``timing``: Fig. 7 analogue, wall time of ``--timing-policy`` per agent-step and per team
   step on circle swaps of ``--timing-sizes`` agents, ``--timing-steps`` steps each.
+* ``scenes``: the issue's further scenes (``--scenes``: crossing8, circle24, mixed-radii,
+  fast-swap at 2.4 m/s, movers6) for ``--scene-policies`` (vo-mpc, det-mpc) at ``--scene-noise``
+  (default 0.25, 1, 4), ``--episodes`` seeds per cell, resumable like the table.
 * ``calibration``: Monte Carlo check of Lemma 1 (kappa with erfinv, and the authors' erf)
   on a few collision-cone geometries.
 
@@ -30,7 +33,7 @@ Layout of ``--out``::
 
     report.md                    the report (figures embedded with relative paths)
     summary.json                 Table II, timing and calibration numbers (machine-readable)
-    cells/<key>.jsonl            one row per finished episode (Table II cells)
+    cells/<key>.jsonl            one row per finished episode (Table II and scene cells)
     cells/<key>.spec.json        the cell's identity (policy, options, env options, seed)
     episodes/<key>.npz / .json   recorded episodes of the Fig. 5/6 part (trajectory, metrics)
     timing/<key>.json            one compute-time run per team size
@@ -68,12 +71,21 @@ from vo_env import geometry, plotting  # noqa: E402
 from vo_env.files import atomic_write_json, atomic_write_text  # noqa: E402
 from vo_env.provenance import cpu_model  # noqa: E402
 
-PARTS = ("figures", "table", "timing", "calibration")
+PARTS = ("figures", "table", "scenes", "timing", "calibration")
 FIGURE_SCENARIOS = ("paper1", "paper2", "paper3", "paper4")
 TABLE_POLICIES = ("det-mpc", "vo-mpc", "vo-mpc-paper", "orca")
 NOISE_LEVELS = (0.25, 1.0, 4.0)
 TIMING_SIZES = (4, 8, 12, 16, 24, 32, 48)
 DELTAS = (0.05, 0.1, 0.2)
+#: The further scenes of the VO-MPC issue: name -> environment options.
+SCENES: dict[str, dict[str, Any]] = {
+    "crossing8": {"scenario": "crossing", "n_agents": 8},
+    "circle24": {"scenario": "circle", "n_agents": 24},
+    "mixed-radii": {"scenario": "circle", "n_agents": 8, "radii": [0.1, 0.25, 0.15, 0.2] * 2},
+    "fast-swap": {"scenario": "circle", "n_agents": 2, "speed": 2.4, "circle_radius": 3.0},
+    "movers6": {"scenario": "movers", "n_agents": 6},
+}
+SCENE_POLICIES = ("vo-mpc", "det-mpc")
 SAMPLING_TIME_MS = 50.0
 
 #: The paper's Table II (DESIGN.md s.7): noise -> planner -> (success rate, min distance m).
@@ -92,6 +104,8 @@ QUICK = {
     "timing_sizes": (4, 8),
     "timing_steps": 20,
     "samples": 2000,
+    "scenes": ("crossing8", "fast-swap"),
+    "scene_noise": (1.0,),
 }
 FULL = {
     "episodes": 100,
@@ -100,6 +114,8 @@ FULL = {
     "timing_sizes": TIMING_SIZES,
     "timing_steps": 150,
     "samples": 20000,
+    "scenes": tuple(SCENES),
+    "scene_noise": NOISE_LEVELS,
 }
 
 
@@ -119,6 +135,9 @@ class Config:
     timing_sizes: tuple[int, ...]
     timing_steps: int
     samples: int
+    scenes: tuple[str, ...] = ()
+    scene_policies: tuple[str, ...] = SCENE_POLICIES
+    scene_noise: tuple[float, ...] = (1.0,)
     policy_options: dict[str, dict[str, Any]] = field(default_factory=dict)
     quick: bool = False
     report_only: bool = False
@@ -157,6 +176,9 @@ def parse_args(argv=None) -> Config:
     p.add_argument("--noise", type=_csv(float), help="noise scales (default 0.25,1,4; quick 1)")
     p.add_argument("--scenario", default="paper4", help="Table II scenario (default paper4)")
     p.add_argument("--max-steps", type=int, help="step limit of every episode (quick 30)")
+    p.add_argument("--scenes", type=_csv(str), help=f"scenes part, from {','.join(SCENES)} (default all)")
+    p.add_argument("--scene-policies", type=_csv(str), default=SCENE_POLICIES, help="scenes part planners")
+    p.add_argument("--scene-noise", type=_csv(float), help="scenes part noise scales (default 0.25,1,4)")
     p.add_argument("--timing-policy", default="vo-mpc")
     p.add_argument("--timing-sizes", type=_csv(int), help="team sizes (default 4,...,48; quick 4,8)")
     p.add_argument("--timing-steps", type=int, help="steps per timing run (default 150; quick 20)")
@@ -174,6 +196,10 @@ def parse_args(argv=None) -> Config:
     unknown = sorted(set(a.only) - set(PARTS))
     if unknown:
         p.error(f"--only: unknown part(s) {', '.join(unknown)}; known: {', '.join(PARTS)}")
+    scenes = tuple(a.scenes) if a.scenes else tuple(base["scenes"])
+    unknown = sorted(set(scenes) - set(SCENES))
+    if unknown:
+        p.error(f"--scenes: unknown scene(s) {', '.join(unknown)}; known: {', '.join(SCENES)}")
     options: dict[str, dict[str, Any]] = {}
     for item in a.policy_option:
         head, sep, value = item.partition("=")
@@ -198,6 +224,9 @@ def parse_args(argv=None) -> Config:
         timing_sizes=tuple(a.timing_sizes) if a.timing_sizes else tuple(base["timing_sizes"]),
         timing_steps=a.timing_steps if a.timing_steps is not None else base["timing_steps"],
         samples=a.samples if a.samples is not None else base["samples"],
+        scenes=scenes,
+        scene_policies=tuple(a.scene_policies),
+        scene_noise=tuple(a.scene_noise) if a.scene_noise else tuple(base["scene_noise"]),
         policy_options=options,
         quick=a.quick,
         report_only=a.report_only,
@@ -207,7 +236,7 @@ def parse_args(argv=None) -> Config:
         p.error("--episodes, --workers, --timing-steps must be >= 1 and --samples >= 10")
     if cfg.max_steps is not None and cfg.max_steps < 1:
         p.error("--max-steps must be >= 1")
-    if any(s < 0 for s in cfg.noise):
+    if any(s < 0 for s in (*cfg.noise, *cfg.scene_noise)):
         p.error("--noise scales must be >= 0")
     return cfg
 
@@ -220,6 +249,17 @@ def table_cells(cfg: Config) -> list[tuple[float, str, Cell]]:
             env = cfg.env_options(scenario=cfg.scenario, noise_scale=float(noise))
             spec = EvalSpec(policy, env, cfg.options(policy))
             out.append((float(noise), policy, Cell(spec, cfg.episodes, cfg.seed, label="table")))
+    return out
+
+
+def scene_cells(cfg: Config) -> list[tuple[str, float, str, Cell]]:
+    out = []
+    for scene in cfg.scenes:
+        for noise in cfg.scene_noise:
+            for policy in cfg.scene_policies:
+                env = cfg.env_options(**SCENES[scene], noise_scale=float(noise))
+                spec = EvalSpec(policy, env, cfg.options(policy))
+                out.append((scene, float(noise), policy, Cell(spec, cfg.episodes, cfg.seed, label="scenes")))
     return out
 
 
@@ -650,6 +690,51 @@ def section_table(cfg: Config, store: CellStore, figdir: Path) -> tuple[list[str
     return lines, results
 
 
+def section_scenes(cfg: Config, store: CellStore) -> tuple[list[str], list[dict]]:
+    cells = scene_cells(cfg)
+    if not cells:
+        return [], []
+    lines = ["## Further scenes", ""]
+    results: list[dict] = []
+    rows_md = []
+    for scene, noise, policy, cell in cells:
+        rows = store.rows(cell)
+        status = store.status(cell)
+        s = summarize(rows)
+        results.append({"scene": scene, "noise": noise, "policy": policy, "key": cell.key,
+                        "status": str(status), "complete": status.complete, "summary": s})  # fmt: skip
+        if not rows:
+            rows_md.append([scene, f"{noise:g}", policy, f"0/{cell.episodes}"] + ["-"] * 6)
+            continue
+        rows_md.append(
+            [
+                scene,
+                f"{noise:g}",
+                policy,
+                str(status),
+                _pct_ci(s["success_rate"], s["success_ci95"]),
+                _pct_ci(s["goal_rate"], s["goal_ci95"]),
+                _fmt(s["min_distance"]),
+                _fmt(s["mean_time_to_goal"], ".2f"),
+                _fmt(s["solve_ms_median"], ".2f"),
+                str(s["fallbacks_total"]),
+            ]
+        )
+    header = ["scene", "noise", "planner", "episodes", "success [95% CI]", "goal rate [95% CI]",
+              "min dist [m]", "mean time to goal [s]", "solve [ms/agent-step]", "fallbacks"]  # fmt: skip
+    lines += [
+        "The VO-MPC issue's further scenes, same seeds for every planner. Environment options per "
+        "scene: " + "; ".join(f"{name} `{json.dumps(SCENES[name])}`" for name in cfg.scenes) + ".",
+        "",
+        _md_table(header, rows_md),
+        "",
+    ]
+    partial = [r for r in results if not r["complete"]]
+    if partial:
+        lines += [f"**{len(partial)} of {len(results)} scene cells are incomplete**; re-run to finish.", ""]
+    return lines, results
+
+
 def plot_table(results: list[dict], path: Path, radius: float) -> Path | None:
     have = [r for r in results if r["summary"].get("episodes")]
     if not have:
@@ -915,6 +1000,8 @@ def build_report(cfg: Config, store: CellStore, info: dict, command: str, timing
     lines += sec
     sec, summary["table"] = section_table(cfg, store, figdir)
     lines += sec
+    sec, summary["scenes"] = section_scenes(cfg, store)
+    lines += sec
     sec, summary["timing"] = section_timing(cfg, figdir)
     lines += sec
     sec, calib = section_calibration(cfg, figdir)
@@ -925,7 +1012,7 @@ def build_report(cfg: Config, store: CellStore, info: dict, command: str, timing
     for rec in summary["timing"]:
         rec.pop("team_ms", None)
         rec.pop("live", None)
-    for rec in summary["table"]:
+    for rec in (*summary["table"], *summary["scenes"]):
         rec["summary"].pop("seeds", None)
     atomic_write_json(cfg.out / "summary.json", _finite_json(summary))
     return atomic_write_text(cfg.out / "report.md", "\n".join(lines))
@@ -946,6 +1033,7 @@ def main(argv=None) -> int:
             for policy in {
                 *([cfg.timing_policy] if "timing" in cfg.parts else []),
                 *(cfg.policies if "table" in cfg.parts else []),
+                *(cfg.scene_policies if "scenes" in cfg.parts else []),
                 "vo-mpc",
             }:
                 EvalSpec(policy, {}, cfg.options(policy)).make_policy()
@@ -959,9 +1047,12 @@ def main(argv=None) -> int:
             "table": lambda c: store.run(
                 [cell for _, _, cell in table_cells(c)], workers=c.workers, progress=c.progress, desc="table"
             ),
+            "scenes": lambda c: store.run(
+                [cell for *_, cell in scene_cells(c)], workers=c.workers, progress=c.progress, desc="scenes"
+            ),
         }
         try:
-            for part in ("calibration", "figures", "timing", "table"):
+            for part in ("calibration", "figures", "timing", "table", "scenes"):
                 if part in cfg.parts:
                     t0 = time.perf_counter()
                     runners[part](cfg)

@@ -11,7 +11,8 @@ from pathlib import Path
 import pytest
 
 from baselines.evaluation import EvalSpec, wilson_interval
-from baselines.experiments import Cell, CellMismatchError, CellStore, repair_jsonl
+from baselines.experiments import Cell, CellMismatchError, CellStore, policy_settings, repair_jsonl
+from baselines.vo_mpc import VOMPC
 
 ROOT = Path(__file__).resolve().parents[1]
 SCRIPT = ROOT / "scripts" / "reproduce_paper.py"
@@ -48,21 +49,28 @@ def test_report_and_figures(quick_run):
         assert not Path(rel).is_absolute(), rel
         path = out / rel
         assert path.is_file() and path.stat().st_size > 0, rel
-    for needle in ("Table II", "paper success", "Fig. 7", "Calibration", "git commit", "UTC", "Command"):
+    for needle in ("Table II", "paper success", "Further scenes", "fast-swap", "Fig. 7", "Calibration",
+                   "git commit", "UTC", "Command"):  # fmt: skip
         assert needle in text, needle
     assert (out / "summary.json").is_file()
 
 
 def test_cells_written(quick_run):
     out, _ = quick_run
-    rows = sorted((out / "cells").glob("*.jsonl"))
-    specs = sorted((out / "cells").glob("*.spec.json"))
+    rows = sorted((out / "cells").glob("table_*.jsonl"))
+    specs = sorted((out / "cells").glob("table_*.spec.json"))
     assert len(rows) == 4 and len(specs) == 4  # 4 planners x 1 noise level in quick mode
     for path in rows:
         parsed = [json.loads(line) for line in _lines(path)]
         assert sorted(r["episode"] for r in parsed) == [0, 1]
         spec = json.loads(path.with_name(path.name.replace(".jsonl", ".spec.json")).read_text())
         assert spec["identity"]["env_options"]["scenario"] == "paper4"
+    scenes = sorted((out / "cells").glob("scenes_*.jsonl"))
+    assert len(scenes) == 4  # quick: crossing8 and fast-swap x vo-mpc, det-mpc x noise 1
+    specs = [json.loads(p.with_name(p.name.replace(".jsonl", ".spec.json")).read_text()) for p in scenes]
+    envs = [spec["identity"]["env_options"] for spec in specs]
+    assert sorted({e["scenario"] for e in envs}) == ["circle", "crossing"]
+    assert all(len(_lines(p)) == 2 for p in scenes)
 
 
 def test_calibration_numbers(quick_run):
@@ -84,7 +92,7 @@ def test_calibration_numbers(quick_run):
 
 def test_rerun_resumes_and_tolerates_torn_line(quick_run):
     out, _ = quick_run
-    rows = sorted((out / "cells").glob("*.jsonl"))
+    rows = sorted((out / "cells").glob("table_*.jsonl"))
     counts = {p: len(_lines(p)) for p in rows}
     torn, shortened = rows[0], rows[1]
     with open(torn, "a", encoding="utf-8") as f:
@@ -97,6 +105,7 @@ def test_rerun_resumes_and_tolerates_torn_line(quick_run):
     assert "table: 4 cells, 7 episodes cached, 1 to run" in log, log
     assert "figures: 4 recorded episodes, 4 cached, 0 to run" in log, log
     assert "timing: 2 team sizes, 2 cached, 0 to run" in log, log
+    assert "scenes: 4 cells, 8 episodes cached, 0 to run" in log, log
     assert "calibration: cached" in log, log
     assert "torn last line" in log, log
     for path, n in counts.items():
@@ -120,6 +129,26 @@ def test_spec_mismatch_is_refused(tmp_path):
     store.spec_path(cell).write_text(json.dumps(spec))
     with pytest.raises(CellMismatchError, match="different experiment"):
         store.prepare(cell)
+
+
+def test_changed_default_makes_a_new_cell(monkeypatch):
+    """A code default (not an option) that changes must not reuse the old cell's results."""
+    spec = EvalSpec("vo-mpc", {"scenario": "paper4", "noise_scale": 1.0})
+    before = Cell(spec, 1, label="t")
+    settings = before.identity()["policy_settings"]
+    assert settings["accel_psd"] == VOMPC().accel_psd and settings["mode"] == "one-sided"
+    key = before.key
+    original = VOMPC.settings
+    monkeypatch.setattr(VOMPC, "settings", lambda self: {**original(self), "accel_psd": 1.0})
+    policy_settings.cache_clear()
+    try:
+        assert Cell(spec, 1, label="t").key != key
+    finally:
+        monkeypatch.undo()
+        policy_settings.cache_clear()
+    assert Cell(spec, 1, label="t").key == key
+    # a policy without settings keeps the plain identity (its saved cells stay valid)
+    assert "policy_settings" not in Cell(EvalSpec("orca", {"scenario": "paper4"}), 1).identity()
 
 
 def test_repair_jsonl(tmp_path):
