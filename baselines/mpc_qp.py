@@ -528,10 +528,18 @@ class DenseTrackingQP(_TrackingQPBase):
                 k = np.concatenate([c.step for c in checked]) - 1
                 agent = np.repeat(np.arange(na), m_each)
                 xfree = free.reshape(na, n, nx)[agent, k]  # (m_tot, nx)
+            # gg = sum_i G[:, i] gt[i, k]: the first term is written into gg, the others added
+            # through one scratch buffer
+            term = None
             for i in np.flatnonzero(g.any(axis=0)):  # a loop over state components, not rows
-                term = np.take(self._gt[i], k, axis=0)
-                term *= g[:, i, None]
-                gg += term
+                if term is None:
+                    np.take(self._gt[i], k, axis=0, out=gg)
+                    gg *= g[:, i, None]
+                    term = np.empty_like(gg)
+                else:
+                    np.take(self._gt[i], k, axis=0, out=term)
+                    term *= g[:, i, None]
+                    gg += term
             rhs = h - np.einsum("ci,ci->c", g, xfree)
         return _Assembly(ft, const, lo_fix, hi_fix, gg, rhs, offsets)
 

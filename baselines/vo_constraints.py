@@ -18,7 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from vo_env.geometry import choose_side, collision_cone, kappa, side_normal, truncated_half_plane
+from vo_env.geometry import Cone, choose_side, collision_cone, kappa, side_normal, truncated_half_plane
 from vo_env.noise import NoiseSpec
 
 MODES = ("one-sided", "paper")
@@ -102,7 +102,7 @@ def gather_neighbors(
     if len(order):
         m0, c0 = means[order], covs[order]
         mean[r_sorted, rank] = np.einsum("kab,jb->jka", Fk, m0)
-        cov[r_sorted, rank] = np.einsum("kab,jbc,kdc->jkad", Fk, c0, Fk) + Qk[None]
+        cov[r_sorted, rank] = (Fk @ c0[:, None]) @ Fk.transpose(0, 2, 1) + Qk
     # park empty slots far away so the geometry stays finite and never binds
     mean[~valid, :, 0] = host_pos[np.nonzero(~valid)[0], 0, None] + _FAR
     safe = np.where(valid, ids, 0)
@@ -243,13 +243,13 @@ class VOConstraintBuilder:
         else:
             S = np.broadcast_to(self._paper_cov, (A, K, N, 2, 2))
         v_rel = host_pred[:, None, 1:, 2:] - v_j  # the previous plan's relative velocities
+        cone = collision_cone(p_ij, r)  # (A, K, N), shared by the side rule and the rows
         if self.mode == "one-sided":
-            side = self._sides(hosts, nb, v_rel[:, :, 0], p_ij[:, :, 0], r[:, :, 0])
+            side = self._sides(hosts, nb, v_rel[:, :, 0], p_ij[:, :, 0], r[:, :, 0], _first_step(cone))
             normal, offset = truncated_half_plane(p_ij, r, v_rel, np.broadcast_to(side[..., None], (A, K, N)),
-                                                  self.time_horizon)  # fmt: skip
+                                                  self.time_horizon, cone=cone)  # fmt: skip
             normals, offsets = normal[..., None, :], offset[..., None]
         else:
-            cone = collision_cone(p_ij, r)
             normals, offsets = np.stack([cone.n1, cone.n2], axis=-2), 0.0
         kap = kappa(normals, S[..., None, :, :], self.delta)
         rhs = np.einsum("aknsd,aknd->akns", normals, v_j) + offsets + kap
@@ -263,15 +263,24 @@ class VOConstraintBuilder:
         rhs = np.where(nb.valid[:, :, None, None], rhs, -np.inf)
         return normals, rhs
 
-    def _sides(self, hosts, nb: NeighborSet, v_rel, p_ij, r) -> np.ndarray:
-        """Side per (host, slot): ORCA's sign rule, kept while the previous plan is on it."""
+    def _sides(self, hosts, nb: NeighborSet, v_rel, p_ij, r, cone: Cone) -> np.ndarray:
+        """Side per (host, slot): ORCA's sign rule, kept while the previous plan is on it.
+
+        ``v_rel``, ``p_ij``, ``r`` and ``cone`` (``collision_cone(p_ij, r)``) are those of step 1.
+        """
         side = choose_side(v_rel, p_ij, r, head_on_band=self.head_on_band)
         ids = np.where(nb.valid, nb.ids, 0)
         prev = self.sides[hosts[:, None], ids]
-        cone = collision_cone(p_ij, r)
         prev_normal = side_normal(cone, np.where(prev > 0, prev, 1))
         keep = (prev > 0) & ~cone.overlap & (np.einsum("akd,akd->ak", prev_normal, v_rel) >= 0)
         side = np.where(keep, prev, side)
         hv, sv = np.nonzero(nb.valid)
         self.sides[hosts[hv], nb.ids[hv, sv]] = side[hv, sv]
         return side
+
+
+def _first_step(cone: Cone) -> Cone:
+    """The step-1 slice ``[:, :, 0]`` of an (A, K, N) cone (views, no arithmetic)."""
+    return Cone(n1=cone.n1[:, :, 0], n2=cone.n2[:, :, 0], t1=cone.t1[:, :, 0], t2=cone.t2[:, :, 0],
+                distance=cone.distance[:, :, 0], overlap=cone.overlap[:, :, 0],
+                direction=cone.direction[:, :, 0])  # fmt: skip

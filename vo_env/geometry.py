@@ -127,17 +127,21 @@ def collision_cone(p_ij: ArrayLike, r: ArrayLike) -> Cone:
     sin_a = np.where(overlap, 1.0, np.minimum(rr / safe, 1.0))
     cos_a = np.sqrt(np.maximum((1.0 - sin_a) * (1.0 + sin_a), 0.0))
     dx, dy = d[..., 0], d[..., 1]
-    t1 = np.stack([cos_a * dx + sin_a * dy, -sin_a * dx + cos_a * dy], axis=-1)  # R(-a) d
-    t2 = np.stack([cos_a * dx - sin_a * dy, sin_a * dx + cos_a * dy], axis=-1)  # R(+a) d
-    t1 = t1 / np.linalg.norm(t1, axis=-1, keepdims=True)  # norms are 1 up to rounding
-    t2 = t2 / np.linalg.norm(t2, axis=-1, keepdims=True)
-    n1 = np.stack([t1[..., 1], -t1[..., 0]], axis=-1)  # R(-pi/2) t1
-    n2 = np.stack([-t2[..., 1], t2[..., 0]], axis=-1)  # R(+pi/2) t2
-    # Make the overlap rows exactly -direction (they are already, up to rounding).
-    sep = np.broadcast_to(-d, n1.shape)
-    n1 = np.where(overlap[..., None], sep, n1)
-    n2 = np.where(overlap[..., None], sep, n2)
-    d = np.broadcast_to(d, n1.shape).copy()
+    shape = (*dist.shape, 2)
+    t1, t2 = np.empty(shape), np.empty(shape)
+    # R(-a) d and R(+a) d by components, normalised (their norms are 1 up to rounding)
+    for t, (tx, ty) in ((t1, (cos_a * dx + sin_a * dy, -sin_a * dx + cos_a * dy)),
+                        (t2, (cos_a * dx - sin_a * dy, sin_a * dx + cos_a * dy))):  # fmt: skip
+        norm = np.sqrt(tx * tx + ty * ty)
+        np.divide(tx, norm, out=t[..., 0])
+        np.divide(ty, norm, out=t[..., 1])
+    # n1 = R(-pi/2) t1, n2 = R(+pi/2) t2; the overlap rows exactly -direction (they are already,
+    # up to rounding)
+    sep = np.broadcast_to(-d, shape)
+    over = overlap[..., None]
+    n1 = np.where(over, sep, np.stack([t1[..., 1], -t1[..., 0]], axis=-1))
+    n2 = np.where(over, sep, np.stack([-t2[..., 1], t2[..., 0]], axis=-1))
+    d = np.broadcast_to(d, shape).copy()
     return Cone(n1=n1, n2=n2, t1=t1, t2=t2, distance=dist.copy(), overlap=overlap, direction=d)
 
 
@@ -208,7 +212,12 @@ def kappa(normals: ArrayLike, cov: ArrayLike, delta: ArrayLike) -> FloatArray:
     if np.any(bad):
         got = float(d) if d.ndim == 0 else [float(x) for x in d[bad].ravel()[:5]]
         raise ValueError(f"delta must lie in the open interval (0, 1), got {got!r}")
-    q = np.sum(n[..., :, None] * s * n[..., None, :], axis=(-2, -1))
+    # n'Sn written out over the four entries (in the order of a sum over the flattened 2x2 block;
+    # several times faster than the generic reduction over two small axes)
+    nx, ny = n[..., 0], n[..., 1]
+    q = nx * s[..., 0, 0] * nx + nx * s[..., 0, 1] * ny
+    q += ny * s[..., 1, 0] * nx
+    q += ny * s[..., 1, 1] * ny
     q = np.maximum(q, 0.0)  # rounding can make n'Sn slightly negative
     return np.sqrt(2.0 * q) * erfcinv(2.0 * d)
 
@@ -349,6 +358,7 @@ def truncated_half_plane(
     v_ij: ArrayLike,
     side: ArrayLike,
     tau: float = np.inf,
+    cone: Cone | None = None,
 ) -> tuple[FloatArray, FloatArray]:
     """One-sided half-plane ``normal . v_ij >= offset`` excluding the VO truncated at ``tau``.
 
@@ -369,13 +379,18 @@ def truncated_half_plane(
         v_ij: (..., 2) the relative velocity the choice is made for (previous plan), m/s.
         side: (...) int in {1, 2}, the leg kept over the horizon (:func:`choose_side`).
         tau: time horizon, s (> 0; ``inf`` for the untruncated cone).
+        cone: ``collision_cone(p_ij, r)`` if the caller has it already (it is not recomputed;
+            its shape must be the broadcast shape of ``p_ij`` and ``r``).
 
     Returns:
         ``(normal (..., 2) unit, offset (...) m/s)``.
     """
     if not tau > 0:
         raise ValueError(f"tau must be > 0 (inf for the untruncated cone), got {tau!r}")
-    cone = collision_cone(p_ij, r)
+    if cone is None:
+        cone = collision_cone(p_ij, r)
+    elif cone.distance.shape != np.broadcast_shapes(np.shape(p_ij)[:-1], np.shape(r)):
+        raise ValueError(f"cone has shape {cone.distance.shape}, expected that of p_ij and r")
     leg = side_normal(cone, side)
     offset = np.zeros(cone.distance.shape)
     if not np.isfinite(tau):
