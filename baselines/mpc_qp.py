@@ -328,13 +328,13 @@ class _TrackingQPBase:
         x0 = np.asarray(data.x0, dtype=float)
         if x0.shape != (nx,):
             raise ValueError(f"x0 must have shape ({nx},), got {x0.shape}")
-        if not np.all(np.isfinite(x0)):
+        if not np.isfinite(x0).all():
             raise ValueError("x0 must be finite")
         xref = np.asarray(data.xref, dtype=float)
         if xref.shape != (n + 1, nx):
             raise ValueError(f"xref must have shape ({n + 1}, {nx}), got {xref.shape}")
         xref = xref[1:]
-        if not np.all(np.isfinite(xref)):
+        if not np.isfinite(xref).all():
             raise ValueError("xref must be finite")
         g = np.asarray(data.G, dtype=float)
         if g.ndim != 2 or g.shape[1] != nx:
@@ -353,9 +353,9 @@ class _TrackingQPBase:
             if np.shape(arr) != (c,):
                 raise ValueError(f"{name} must have shape ({c},) like G, got {np.shape(arr)}")
         g, h = g[:m], h[:m]
-        if not np.all(np.isfinite(g)):
+        if not np.isfinite(g).all():
             raise ValueError("G must be finite in the used rows")
-        if not np.all(np.isfinite(h)):
+        if not np.isfinite(h).all():
             raise ValueError("h must be finite in the used rows")
         step = _int_field(data.step, "step", m, 1, n)
         if m and self.max_slacks == 0:
@@ -366,7 +366,7 @@ class _TrackingQPBase:
             u_warm = np.asarray(u_warm, dtype=float)
             if u_warm.shape != (n, self.nu):
                 raise ValueError(f"u_warm must have shape ({n}, {self.nu}), got {u_warm.shape}")
-            if not np.all(np.isfinite(u_warm)):
+            if not np.isfinite(u_warm).all():
                 raise ValueError("u_warm must be finite")
         return _Checked(x0, xref, g, h, step, slack, u_warm)
 
@@ -528,18 +528,10 @@ class DenseTrackingQP(_TrackingQPBase):
                 k = np.concatenate([c.step for c in checked]) - 1
                 agent = np.repeat(np.arange(na), m_each)
                 xfree = free.reshape(na, n, nx)[agent, k]  # (m_tot, nx)
-            # gg = sum_i G[:, i] gt[i, k]: the first term is written into gg, the others added
-            # through one scratch buffer
-            term = None
             for i in np.flatnonzero(g.any(axis=0)):  # a loop over state components, not rows
-                if term is None:
-                    np.take(self._gt[i], k, axis=0, out=gg)
-                    gg *= g[:, i, None]
-                    term = np.empty_like(gg)
-                else:
-                    np.take(self._gt[i], k, axis=0, out=term)
-                    term *= g[:, i, None]
-                    gg += term
+                term = np.take(self._gt[i], k, axis=0)
+                term *= g[:, i, None]
+                gg += term
             rhs = h - np.einsum("ci,ci->c", g, xfree)
         return _Assembly(ft, const, lo_fix, hi_fix, gg, rhs, offsets)
 

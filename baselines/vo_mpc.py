@@ -236,7 +236,8 @@ class MPCBase(Policy):
                 host[row] = _coast(x0[row], N, self.dt)
             else:
                 host[row, :N] = plan[1:]
-                host[row, N] = _coast(plan[-1], 1, self.dt)[1]
+                host[row, N, :2] = plan[N, :2] + self.dt * plan[N, 2:]  # coast one step
+                host[row, N, 2:] = plan[N, 2:]
                 host[row, :, :2] += x0[row, :2] - host[row, 0, :2]
                 host[row, 0] = x0[row]
         return host

@@ -21,6 +21,7 @@ from vo_env.geometry import (
     pairwise_distances,
     ray_hits_disc,
     side_normal,
+    truncated_half_plane,
     velocity_constraint,
 )
 
@@ -560,3 +561,29 @@ def test_pairwise_batched() -> None:
             for j in range(5):
                 want = np.inf if i == j else np.linalg.norm(pos[b, i] - pos[b, j])
                 assert dist[b, i, j] == pytest.approx(want)
+
+
+def test_truncated_half_plane_reuses_a_precomputed_cone_bit_for_bit():
+    rng = np.random.default_rng(3)
+    p = rng.normal(size=(6, 4, 25, 2)) * 2.0
+    p[0, 0, :3] = 0.0  # coincident centres
+    r = np.broadcast_to(np.abs(rng.normal(size=(6, 4, 1))) + 0.2, (6, 4, 25))
+    v = rng.normal(size=(6, 4, 25, 2))
+    side = rng.integers(1, 3, size=(6, 4, 25))
+    for tau in (1.0, np.inf):
+        want = truncated_half_plane(p, r, v, side, tau)
+        got = truncated_half_plane(p, r, v, side, tau, cone=collision_cone(p, r))
+        for a, b in zip(want, got, strict=True):
+            assert np.array_equal(a, b)
+    with pytest.raises(ValueError, match="cone has shape"):
+        truncated_half_plane(p, r, v, side, 1.0, cone=collision_cone(p[:, :, 0], r[:, :, 0]))
+
+
+def test_kappa_matches_the_quadratic_form():
+    rng = np.random.default_rng(4)
+    n = rng.normal(size=(5, 7, 2))
+    m = rng.normal(size=(5, 7, 2, 2))
+    cov = m @ np.swapaxes(m, -1, -2)
+    q = np.einsum("...i,...ij,...j->...", n, cov, n)
+    want = norm.ppf(1 - 0.1) * np.sqrt(q)
+    assert np.allclose(kappa(n, cov, 0.1), want, rtol=1e-12, atol=0.0)
