@@ -151,12 +151,13 @@ class VOConstraintBuilder:
             (the host's ``s W_v`` only, the paper's literal kappa).
         time_horizon: the cones are truncated at this many seconds (``inf``: the paper's cone).
         safety_margin: added to r_i + r_j, m.
-        position_uncertainty: inflate r_i + r_j by the (1 - delta) quantile of the relative
-            position error along the line of centres.
+        position_uncertainty: inflate r_i + r_j by the (1 - position_delta) quantile of the
+            relative position error along the line of centres.
         responsibility: share of the correction a host takes toward neighbours that also avoid
             (1: the paper's full responsibility; 0.5: reciprocal, as in RVO/ORCA).
         head_on_band: one-sided mode: collision courses whose miss distance is below this
             fraction of the combined radius pass on the right (:func:`choose_side`).
+        position_delta: the risk level of the position inflation (default: ``delta``).
     """
 
     def __init__(
@@ -171,6 +172,7 @@ class VOConstraintBuilder:
         position_uncertainty: bool = True,
         responsibility: float = 1.0,
         head_on_band: float = 0.0,
+        position_delta: float | None = None,
     ) -> None:
         if mode not in MODES:
             raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
@@ -193,6 +195,9 @@ class VOConstraintBuilder:
         if not np.isfinite(head_on_band) or head_on_band < 0:
             raise ValueError(f"head_on_band must be a finite number >= 0, got {head_on_band!r}")
         self.head_on_band = float(head_on_band)
+        if position_delta is not None and not 0.0 < float(position_delta) < 1.0:
+            raise ValueError(f"position_delta must be in (0, 1) or None, got {position_delta!r}")
+        self.position_delta = self.delta if position_delta is None else float(position_delta)
         self.rows_per_neighbor = 2 if mode == "paper" else 1
         step_v = noise.step_covariance(self.dt)[2:, 2:]
         self._self_v = noise.self_measurement_covariance()[2:, 2:]
@@ -235,7 +240,7 @@ class VOConstraintBuilder:
         if self.position_uncertainty:
             p0 = p_ij[:, :, 0]
             dirn = p0 / np.maximum(np.linalg.norm(p0, axis=-1, keepdims=True), 1e-12)
-            r = r + kappa(dirn, self._host_pos_cov + nb.cov[:, :, 0, :2, :2], self.delta)
+            r = r + kappa(dirn, self._host_pos_cov + nb.cov[:, :, 0, :2, :2], self.position_delta)
         r = np.broadcast_to(r[:, :, None], (A, K, N))
         if self.kappa_cov == "relative":
             host_v = self._self_v + np.arange(1, N + 1)[:, None, None] * self._step_v  # (N, 2, 2)

@@ -58,6 +58,11 @@ from baselines.vo_constraints import (
 )
 from vo_env.noise import NoiseSpec
 
+#: Row weights of the softened problem: a neighbour whose estimated surface gap is g metres gets
+#: weight clip(0.3 / g, 1, 20), so the L1 penalty gives up far neighbours' constraints first.
+#: paper4, noise 4, seeds 0-199: 3 collisions (all grazes >= 0.192 m) against 6 with 0 (README).
+DEFAULT_SLACK_URGENCY = 0.3  # m
+
 
 class MPCBase(Policy):
     """Machinery shared by the VO-MPC and the deterministic MPC.
@@ -201,6 +206,7 @@ class MPCBase(Policy):
         nb = gather_neighbors(self.tracker.all_estimates(), hosts, x0[:, :2], self.sensing_radius,
                               self.max_neighbors, self._pred_Fk, self._pred_Qk, self._radii,
                               self._active)  # fmt: skip
+        self._row_weights = None  # (A, K) set by _rows when it scales the rows
         G, h, valid = self._rows(hosts, host, radius, nb)  # (A, K, N, S, 4), (A, K, N, S), (A, K)
         S = G.shape[3]
         step = np.broadcast_to(np.arange(1, N + 1)[None, :, None], (self.max_neighbors, N, S))
@@ -216,6 +222,7 @@ class MPCBase(Policy):
 
         actions, info = {}, {}
         counts = valid.sum(axis=1)
+        per_slot = self.separate_slack_steps + 1
         for row, a in enumerate(agents):
             i = int(hosts[row])
             sol = solutions[row]
@@ -233,7 +240,7 @@ class MPCBase(Policy):
                 "solve_ms": 1e3 * sol.solve_time,
                 "status": sol.status,
                 "fallback": fallback,
-                "slack": float(sol.slack.max()) if sol.slack.size else 0.0,
+                "slack": self._max_slack(sol.slack, row, per_slot),
                 "neighbors": int(counts[row]),
             }
         self.last_info = info
@@ -264,6 +271,14 @@ class MPCBase(Policy):
         """Constraint rows ``G . x_k >= h``: (A, K, N, S, 4), (A, K, N, S) and the slot mask."""
         raise NotImplementedError
 
+    def _max_slack(self, slack: np.ndarray, row: int, per_slot: int) -> float:
+        """Largest constraint violation of the solution in m/s (row weights undone)."""
+        if not slack.size:
+            return 0.0
+        if self._row_weights is not None and slack.size == self.max_neighbors * per_slot:
+            slack = slack.reshape(self.max_neighbors, per_slot) / self._row_weights[row][:, None]
+        return float(slack.max())
+
     def _fallback(self, i: int, x0: np.ndarray) -> np.ndarray:
         """Previous plan shifted by one step, else brake to a stop."""
         u_prev = self.inputs.get(i)
@@ -291,6 +306,10 @@ class VOMPC(MPCBase):
             reciprocal; 1 is the paper's full responsibility).
         head_on_band: collision courses passing closer than this fraction of r_i + r_j pass on
             the right (default 1: every collision course; 0: the sign rule alone).
+        slack_urgency: m; when the constraints cannot all be met, each neighbour's rows are
+            weighted by clip(slack_urgency / gap, 1, 20) (gap: estimated surface distance), so
+            the violation goes to the least urgent neighbours (default 0.3; 0: equal weights).
+        position_delta: risk level of the position inflation (default: ``delta``).
         The defaults were chosen by measurement on the paper's scenario 4 (README).
         **kwargs: see :class:`MPCBase`.
     """
@@ -307,7 +326,8 @@ class VOMPC(MPCBase):
         position_uncertainty: bool = True,
         responsibility: float = DEFAULT_RESPONSIBILITY,
         head_on_band: float = DEFAULT_HEAD_ON_BAND,
-        slack_urgency: float = 0.0,
+        slack_urgency: float = DEFAULT_SLACK_URGENCY,
+        position_delta: float | None = None,
         **kwargs: Any,
     ) -> None:
         if not np.isfinite(slack_urgency) or slack_urgency < 0:
@@ -315,7 +335,8 @@ class VOMPC(MPCBase):
         self.slack_urgency = float(slack_urgency)
         self._builder_options = dict(delta=delta, mode=mode, kappa_cov=kappa_cov, time_horizon=time_horizon,
                                      safety_margin=safety_margin, position_uncertainty=position_uncertainty,
-                                     responsibility=responsibility, head_on_band=head_on_band)  # fmt: skip
+                                     responsibility=responsibility, head_on_band=head_on_band,
+                                     position_delta=position_delta)  # fmt: skip
         # validate now (clear errors at construction), rebuilt with the env's noise at reset
         probe = VOConstraintBuilder(NoiseSpec(), 0.05, **self._builder_options)
         self.rows_per_neighbor = probe.rows_per_neighbor
@@ -342,9 +363,10 @@ class VOMPC(MPCBase):
             # constraints of far neighbours before those of near ones (its slack costs more)
             d = np.linalg.norm(nb.mean[:, :, 0, :2] - host[:, None, 0, :2], axis=-1)
             gap = np.maximum(d - radius[:, None] - nb.radii, 1e-3)
-            w = np.clip(self.slack_urgency / gap, 1.0, 20.0)[:, :, None, None]
-            G[..., 2:] *= w[..., None]
-            rhs = rhs * w
+            w = np.clip(self.slack_urgency / gap, 1.0, 20.0)
+            self._row_weights = w
+            G[..., 2:] *= w[:, :, None, None, None]
+            rhs = rhs * w[:, :, None, None]
         return G, rhs, nb.valid
 
 

@@ -1,13 +1,15 @@
 #!/usr/bin/env python
 """Compare learned policies and planners, with and without the safety shield, on the same seeds.
 
-Policies (default): ``goal``, ``goal+shield``, ``ppo:MODEL``, ``ppo+shield:MODEL``, ``vo-mpc``,
-``orca``; scenarios: the 6-agent circle, an 8-agent crossing and a 6-agent swap crossed by 3
-non-cooperative movers, at noise 1. Writes under ``--out`` (default ``results/compare/``) a
-markdown report with the table (success rate with its 95% interval, goal rate, mean time to
-goal, intervention rate, compute time per agent-step) and a plot of one shielded episode with
-the shield's interventions marked. Resumable like ``scripts/reproduce_paper.py``: every finished
-episode is appended to ``cells/<cell>.jsonl`` and skipped on the next run.
+Policies (default): ``goal``, ``goal+shield``, ``ppo:MODEL``, ``ppo+shield:MODEL`` (trained
+without the shield), ``ppo+shield:SHIELD_MODEL`` (trained with the shield in the loop, when the
+file exists), ``vo-mpc``, ``orca``; scenarios: the 6-agent circle, an 8-agent crossing and a
+6-agent swap crossed by 3 non-cooperative movers, at noise 1. Writes under ``--out`` (default
+``results/compare/``) a markdown report with the table (success rate with its 95% interval,
+goal rate, mean time to goal, intervention rate, compute time per agent-step) and a plot of one
+shielded episode with the shield's interventions marked. Resumable like
+``scripts/reproduce_paper.py``: every finished episode is appended to ``cells/<cell>.jsonl`` and
+skipped on the next run.
 
 Examples::
 
@@ -42,7 +44,9 @@ def parse_args(argv=None) -> argparse.Namespace:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--out", type=Path, default=Path("results/compare"))
     p.add_argument("--model", default=str(ROOT / "models/ppo_circle6.zip"), help="SB3 model (trusted file)")
-    p.add_argument("--policies", help="comma-separated policy names (default: the six above)")
+    p.add_argument("--shield-model", default=str(ROOT / "models/ppo_shield_circle6.zip"),
+                   help="SB3 model trained with the shield in the loop (skipped if missing)")  # fmt: skip
+    p.add_argument("--policies", help="comma-separated policy names (default: the list above)")
     p.add_argument("--scenarios", default=",".join(SCENARIOS), help=f"from {', '.join(SCENARIOS)}")
     p.add_argument("--episodes", type=int, default=100)
     p.add_argument("--noise", type=float, default=1.0)
@@ -63,7 +67,9 @@ def parse_args(argv=None) -> argparse.Namespace:
 
 
 def cells(args) -> list[Cell]:
-    policies = args.policies or f"goal,goal+shield,ppo:{args.model},ppo+shield:{args.model},vo-mpc,orca"
+    shielded = f",ppo+shield:{args.shield_model}" if Path(args.shield_model).is_file() else ""
+    learned = f"ppo:{args.model},ppo+shield:{args.model}{shielded}"
+    policies = args.policies or f"goal,goal+shield,{learned},vo-mpc,orca"
     out = []
     for scenario in args.scenarios.split(","):
         env = {**SCENARIOS[scenario], "noise_scale": args.noise}

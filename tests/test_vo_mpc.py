@@ -106,6 +106,31 @@ def test_dense_and_cvxpy_paths_plan_the_same_actions():
         ob, _, _, _, ib = env_b.step(ua)
 
 
+def test_slack_urgency_changes_only_softened_steps():
+    """Row weights leave a feasible problem's solution alone; they act once slack is needed."""
+    env = vo_env.parallel_env("paper4", noise_scale=4.0)
+    weighted, plain = make_policy("vo-mpc", slack_urgency=0.3), make_policy("vo-mpc", slack_urgency=0.0)
+    obs, infos = env.reset(seed=5)
+    weighted.reset(env, 5)
+    plain.reset(env, 5)
+    hard_steps = 0
+    for _ in range(200):
+        uw, up = weighted.act(obs, infos), plain.act(obs, infos)
+        slack_w = [t["slack"] for t in weighted.last_info.values()]
+        slack_p = [t["slack"] for t in plain.last_info.values()]
+        if max(slack_w + slack_p) > 0:
+            # the first softened step: violations are reported in m/s, finite, and both exist
+            assert all(np.isfinite(slack_w)) and min(slack_w) >= 0
+            break
+        hard_steps += 1
+        for a in uw:
+            np.testing.assert_allclose(uw[a], up[a], atol=1e-6)
+        obs, _, _, _, infos = env.step(uw)
+    else:
+        pytest.fail("no softened step in 200 steps at noise 4")
+    assert hard_steps > 10  # the comparison covered real encounters, not just the start
+
+
 def test_paper_mode_and_det_mpc_run_and_report_slack():
     for name in ("vo-mpc-paper", "det-mpc"):
         row = run_episode(vo_env.parallel_env("paper1", max_steps=120), make_policy(name), 0)
@@ -122,6 +147,9 @@ def test_paper_mode_and_det_mpc_run_and_report_slack():
         ({"time_horizon": -1.0}, "time_horizon"),
         ({"responsibility": 0.0}, "responsibility"),
         ({"solver": "gurobi"}, "solver"),
+        ({"slack_urgency": -0.1}, "slack_urgency"),
+        ({"head_on_band": -1.0}, "head_on_band"),
+        ({"position_delta": 1.5}, "position_delta"),
     ],
 )
 def test_bad_options_are_rejected(options, message):
