@@ -4,6 +4,7 @@
 Sub-commands (``python scripts/benchmark.py --help`` lists the registered ones)::
 
     python scripts/benchmark.py env [--sizes 6 12 50 200] [--steps 300] [--repeats 3] [--out FILE]
+    python scripts/benchmark.py planner [--sizes 50 100 200] [--cvxpy-steps 40] [--episodes 1]
     python scripts/benchmark.py all [--out-dir results/benchmarks]   # every registered benchmark
 
 Results go to ``results/benchmarks/<name>.json`` unless ``--out`` is given; the file holds the
@@ -22,13 +23,16 @@ from __future__ import annotations
 
 import argparse
 import datetime as _dt
+import multiprocessing as mp
 import os
 import platform
 import statistics
 import sys
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -36,6 +40,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from baselines.policy import Policy
 from vo_env.files import atomic_write_json
 from vo_env.provenance import cpu_model
 
@@ -95,16 +100,19 @@ def benchmark(name: str, help: str, *args: Arg):
 # Machine information
 
 
-def machine_info() -> dict[str, Any]:
-    cpu = cpu_model()
+def usable_cores() -> int | None:
+    """CPU cores this process may run on (its affinity mask on Linux, else all of them)."""
     try:
-        usable = len(os.sched_getaffinity(0))
+        return len(os.sched_getaffinity(0))
     except AttributeError:  # not on Linux
-        usable = os.cpu_count()
+        return os.cpu_count()
+
+
+def machine_info() -> dict[str, Any]:
     info: dict[str, Any] = {
-        "cpu": cpu,
+        "cpu": cpu_model(),
         "cores": os.cpu_count(),
-        "cores_usable": usable,
+        "cores_usable": usable_cores(),
         "platform": platform.platform(),
         "python": platform.python_version(),
         "numpy": np.__version__,
@@ -351,6 +359,370 @@ def _fmt_rate(x: float | None) -> str:
     if not x:
         return "n/a"
     return f"{x:,.0f}" if x >= 10 else f"{x:.2g}"
+
+
+# ----------------------------------------------------------------------------------------
+# Policy timing helpers (planner, shield)
+
+
+class TimedPolicy(Policy):
+    """A policy that records the wall time of every ``act`` call of the policy it wraps.
+
+    ``seconds[i]`` is the wall time (s) of call ``i`` and ``live[i]`` the number of agents it
+    acted for; the records accumulate over episodes. Telemetry (``last_info``) is passed through,
+    so :func:`baselines.evaluation.run_episode` reports fallbacks and interventions as usual.
+    """
+
+    def __init__(self, policy: Policy) -> None:
+        super().__init__()
+        self.policy = policy
+        self.name = policy.name
+        self.seconds: list[float] = []
+        self.live: list[int] = []
+
+    def reset(self, env: Any, seed: int | None = None) -> None:
+        super().reset(env, seed)
+        self.policy.reset(env, seed)
+
+    def act(self, observations: dict[str, np.ndarray], infos: dict[str, dict]) -> dict[str, np.ndarray]:
+        t0 = time.perf_counter()
+        actions = self.policy.act(observations, infos)
+        self.seconds.append(time.perf_counter() - t0)
+        self.live.append(len(observations))
+        self.last_info = self.policy.last_info
+        return actions
+
+
+_STAT_KEYS = ("agent_ms_median", "agent_ms_p90", "team_ms_median", "team_ms_p90")
+
+
+def call_stats(seconds: list[float], live: list[int]) -> dict[str, Any]:
+    """Median and p90 of ``act`` wall times: per agent-step (ms / live agent) and per team step (ms).
+
+    Calls with no live agent are left out. Returns ``None`` values when there is no call.
+    """
+    s = np.asarray(seconds, dtype=float)
+    n = np.asarray(live, dtype=float)
+    keep = n > 0
+    s, n = s[keep], n[keep]
+    if not len(s):
+        return {"calls": 0, "agent_steps": 0, **dict.fromkeys(_STAT_KEYS)}
+    per_agent = 1e3 * s / n
+    return {
+        "calls": len(s),
+        "agent_steps": int(n.sum()),
+        "agent_ms_median": float(np.median(per_agent)),
+        "agent_ms_p90": float(np.percentile(per_agent, 90)),
+        "team_ms_median": float(np.median(1e3 * s)),
+        "team_ms_p90": float(np.percentile(1e3 * s, 90)),
+    }
+
+
+def run_in_fresh_process(func: Callable[..., dict[str, Any]], *args: Any) -> dict[str, Any]:
+    """``func(*args)`` in a freshly spawned Python process (so its peak RSS is its own).
+
+    A child that dies (e.g. a segmentation fault) gives ``{"error": ...}`` instead of raising.
+    """
+    ctx = mp.get_context("spawn")
+    try:
+        with ProcessPoolExecutor(max_workers=1, mp_context=ctx) as pool:
+            return pool.submit(func, *args).result()
+    except BrokenProcessPool as exc:
+        return {"error": f"worker process died: {exc!r}"}
+
+
+def peak_rss_mib() -> float:
+    """Peak resident set size of this process so far, MiB (``ru_maxrss``)."""
+    import resource
+
+    rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    return rss / 2**20 if sys.platform == "darwin" else rss / 2**10  # bytes on macOS, KiB on Linux
+
+
+def _fmt(x: float | None, digits: int = 2, suffix: str = "") -> str:
+    """A number for a table cell, or ``n/a``."""
+    return "n/a" if x is None else f"{x:.{digits}f}{suffix}"
+
+
+def _measured(x: float | None, digits: int = 2, suffix: str = "") -> str | None:
+    """A measured value for a target's note, or None when it was not measured."""
+    return None if x is None else _fmt(x, digits, suffix)
+
+
+def _yes_no(x: bool | None, bold_no: bool = True) -> str:
+    """``yes`` / ``no`` for a table cell (``no`` in bold unless ``bold_no`` is False), or ``n/a``."""
+    return "n/a" if x is None else ("yes" if x else ("**no**" if bold_no else "no"))
+
+
+def target_note(t: dict[str, Any]) -> str:
+    """One target as a sentence ending in ``met`` / ``NOT met`` / ``not measured``."""
+    verdict = "not measured" if t["met"] is None else ("met" if t["met"] else "NOT met")
+    measured = "" if t["measured"] is None else f"; measured {t['measured']}"
+    return f"Target {t['name']}: {t['target']}{measured}: {verdict}."
+
+
+def make_target(name: str, target: str, measured: Any, met: bool | None) -> dict[str, Any]:
+    return {"name": name, "target": target, "measured": measured, "met": None if met is None else bool(met)}
+
+
+# ----------------------------------------------------------------------------------------
+# planner: VO-MPC ms per agent-step, fast path (dense QP + DAQP) vs the CVXPY reference path
+
+#: Issue #5's targets.
+PLANNER_PAPER4_MS = 0.5  # fast path median, ms per agent-step, paper4
+PLANNER_MIN_SPEEDUP = 10.0  # CVXPY / fast path, same run, same steps
+PLANNER_TEAM_N = 100
+PLANNER_TEAM_MS = 50.0  # ms per team step (one policy.act call), 100-agent circle
+PLANNER_BIG_N = 200
+PLANNER_MAX_RSS_BYTES = 1e9  # 1 GB, the 200-agent episode's peak RSS
+#: What the planner benchmark keeps of each episode's row.
+PLANNER_EPISODE_KEYS = ("scenario", "n_agents", "steps", "success", "goal_reached", "agents_at_goal",
+                        "collisions", "min_distance", "fallbacks", "max_slack", "agent_steps")  # fmt: skip
+
+
+@dataclass(frozen=True)
+class PlannerJob:
+    """One VO-MPC episode: ``scenario`` (``"paper4"`` or ``"circle"`` with ``n_agents``)."""
+
+    scenario: str
+    n_agents: int | None
+    solver: str  # "dense" (fast path) or "cvxpy"
+    seed: int
+    max_steps: int | None  # cut the episode at this many steps (None: the scenario's limit)
+
+
+def planner_job(job: PlannerJob) -> dict[str, Any]:
+    """Run one timed VO-MPC episode (meant for a fresh process: see :func:`run_in_fresh_process`).
+
+    Returns the episode's metrics, the wall time (s) and live agents of every ``act`` call, the
+    peak RSS (MiB) of the process and ``error`` (None, or the exception's text if it crashed).
+    """
+    import vo_env
+    from baselines.evaluation import run_episode
+    from baselines.registry import make_policy
+
+    options: dict[str, Any] = {"noise_scale": 1.0}
+    if job.n_agents is not None:
+        options["n_agents"] = job.n_agents
+    if job.max_steps is not None:
+        options["max_steps"] = job.max_steps
+    env = vo_env.parallel_env(job.scenario, **options)
+    policy = TimedPolicy(make_policy("vo-mpc", solver=job.solver))
+    error = None
+    try:
+        row = run_episode(env, policy, job.seed)
+    except Exception as exc:  # a crash is a result here: report it, do not hide it
+        error = f"{type(exc).__name__}: {exc}"
+        row = env.episode_summary() if env.world is not None else {}
+    episode = {k: row.get(k) for k in PLANNER_EPISODE_KEYS}
+    episode["seed"] = job.seed
+    episode["max_steps"] = env.scenario.max_steps
+    episode["completed"] = error is None and not env.agents
+    return {
+        "job": asdict(job),
+        "error": error,
+        "episode": episode,
+        "seconds": policy.seconds,
+        "live": policy.live,
+        "peak_rss_mib": peak_rss_mib(),
+    }
+
+
+def _planner_configs(args: argparse.Namespace) -> list[tuple[str, int | None]]:
+    configs: list[tuple[str, int | None]] = [] if args.no_paper4 else [("paper4", None)]
+    return configs + [("circle", n) for n in args.sizes]
+
+
+def _run_planner_config(scenario: str, n: int | None, args: argparse.Namespace) -> dict[str, Any]:
+    """Every job of one configuration, each in a fresh process; the row of the table's data."""
+    fast = []
+    for e in range(args.episodes):
+        job = PlannerJob(scenario, n, "dense", args.seed + e, args.steps)
+        fast.append(run_in_fresh_process(planner_job, job))
+        _log_planner_job(job, fast[-1])
+    with_cvxpy = args.cvxpy_steps > 0 and (n is None or n <= args.cvxpy_max_agents)
+    cvx = None
+    if with_cvxpy:
+        job = PlannerJob(scenario, n, "cvxpy", args.seed, args.cvxpy_steps)
+        cvx = run_in_fresh_process(planner_job, job)
+        _log_planner_job(job, cvx)
+
+    ok = [r for r in fast if "episode" in r]
+    episodes = [r["episode"] for r in ok]
+    errors = [r["error"] for r in fast if r.get("error")]
+    seconds = [s for r in ok for s in r["seconds"]]
+    live = [k for r in ok for k in r["live"]]
+    all_goals = all(ep["goal_reached"] for ep in episodes) if episodes else None
+    row: dict[str, Any] = {
+        "scenario": episodes[0]["scenario"] if episodes else (scenario if n is None else f"circle{n}"),
+        "n_agents": episodes[0]["n_agents"] if episodes else n,
+        "episodes": len(fast),
+        "fast": call_stats(seconds, live),
+        "fast_peak_rss_mib": max((r["peak_rss_mib"] for r in ok), default=None),
+        "collision_free": all(ep["success"] for ep in episodes) if episodes else None,
+        # an episode cut short by --steps says nothing about reaching the goals
+        "all_goals": all_goals if all_goals or args.steps is None else None,
+        "completed": bool(episodes) and not errors and all(ep["completed"] for ep in episodes),
+        "min_distance": min(
+            (ep["min_distance"] for ep in episodes if ep["min_distance"] is not None), default=None
+        ),
+        "collisions": sum(ep["collisions"] or 0 for ep in episodes),
+        "cut_at_steps": args.steps,
+        "errors": errors,
+        "episode_rows": episodes,
+        "cvxpy": None,
+        "fast_same_steps": None,
+        "ratio": None,
+        "cvxpy_error": None,
+    }
+    if cvx is not None:
+        row["cvxpy_error"] = cvx.get("error")
+        if "episode" in cvx and ok:
+            k = min(len(cvx["seconds"]), len(ok[0]["seconds"]))
+            row["cvxpy"] = call_stats(cvx["seconds"][:k], cvx["live"][:k])
+            row["cvxpy"]["peak_rss_mib"] = cvx["peak_rss_mib"]
+            row["fast_same_steps"] = call_stats(ok[0]["seconds"][:k], ok[0]["live"][:k])
+            fast_ms, cvx_ms = row["fast_same_steps"]["agent_ms_median"], row["cvxpy"]["agent_ms_median"]
+            row["ratio"] = cvx_ms / fast_ms if fast_ms and cvx_ms else None
+    return row
+
+
+def _log_planner_job(job: PlannerJob, result: dict[str, Any]) -> None:
+    stats = call_stats(result.get("seconds", []), result.get("live", []))
+    ep = result.get("episode", {})
+    print(
+        f"  {job.scenario}{job.n_agents or ''} {job.solver:5s} seed {job.seed}: {stats['calls']} steps, "
+        f"{_fmt(stats['agent_ms_median'], 3)} ms/agent-step, {_fmt(stats['team_ms_median'], 1)} ms/team "
+        f"step, success {ep.get('success')}, goals {ep.get('goal_reached')}, "
+        f"min distance {_fmt(ep.get('min_distance'), 3)} m, RSS {_fmt(result.get('peak_rss_mib'), 0)} MiB"
+        + (f", ERROR {result['error']}" if result.get("error") else ""),
+        file=sys.stderr,
+        flush=True,
+    )
+
+
+def _planner_targets(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Issue #5's targets, each ``met`` True / False, or None when its configuration was not run."""
+    by_name = {r["scenario"]: r for r in rows}
+    p4 = by_name.get("paper4")
+    c100 = by_name.get(f"circle{PLANNER_TEAM_N}")
+    c200 = by_name.get(f"circle{PLANNER_BIG_N}")
+    # safety, goals and completion are judged on whole episodes only (not with --steps)
+    c100_full = c100 if c100 and c100["cut_at_steps"] is None else None
+    c200_full = c200 if c200 and c200["cut_at_steps"] is None else None
+
+    med = p4["fast"]["agent_ms_median"] if p4 else None
+    ratio = p4["ratio"] if p4 else None
+    team = c100["fast"]["team_ms_median"] if c100 else None
+    free = c100_full["collision_free"] if c100_full else None
+    goals = c100_full["all_goals"] if c100_full else None
+    done = c200_full["completed"] if c200_full else None
+    rss = c200["fast_peak_rss_mib"] if c200 else None
+    n100, n200 = f"circle{PLANNER_TEAM_N}", f"circle{PLANNER_BIG_N}"
+    return [
+        make_target("paper4 fast path", f"median <= {PLANNER_PAPER4_MS} ms per agent-step",
+                    _measured(med, 3, " ms"), None if med is None else med <= PLANNER_PAPER4_MS),
+        make_target("paper4 speed-up", f">= {PLANNER_MIN_SPEEDUP:.0f}x CVXPY (same run, same steps)",
+                    _measured(ratio, 1, "x"), None if ratio is None else ratio >= PLANNER_MIN_SPEEDUP),
+        make_target(f"{n100} team step", f"median <= {PLANNER_TEAM_MS:.0f} ms per team step",
+                    _measured(team, 1, " ms"), None if team is None else team <= PLANNER_TEAM_MS),
+        make_target(f"{n100} safety", "collision-free", None if free is None else _yes_no(free, False), free),
+        make_target(f"{n100} goals", "all goals reached", None if goals is None else _yes_no(goals, False),
+                    goals),
+        make_target(f"{n200} run", "the episode runs to completion",
+                    None if done is None else _yes_no(done, False), done),
+        make_target(f"{n200} memory", "peak RSS < 1 GB (10^9 bytes)", _measured(rss, 0, " MiB"),
+                    None if rss is None else rss * 2**20 < PLANNER_MAX_RSS_BYTES),
+    ]  # fmt: skip
+
+
+@benchmark(
+    "planner",
+    "VO-MPC ms per agent-step: fast path (dense QP + DAQP) vs the CVXPY reference, paper4 and big circles",
+    arg("--sizes", type=int, nargs="*", default=[50, 100, 200], help="circle swap sizes (none: paper4 only)"),
+    arg("--steps", type=int, default=None, help="cut fast-path episodes at this many steps (default: full)"),
+    arg("--cvxpy-steps", type=int, default=40, help="steps timed on the CVXPY path (0: skip CVXPY)"),
+    arg("--cvxpy-max-agents", type=int, default=50, help="skip CVXPY on circles larger than this"),
+    arg(
+        "--episodes", type=int, default=1, help="fast-path episodes per configuration (seeds seed, seed+1 ..)"
+    ),
+    arg("--no-paper4", action="store_true", help="skip the paper4 row"),
+    arg("--seed", type=int, default=0),
+)
+def planner_benchmark(args: argparse.Namespace) -> BenchResult:
+    """VO-MPC wall time per agent-step (ms) and per team step (ms), peak RSS (MiB), safety and goals.
+
+    Every episode runs in a fresh spawned process (peak RSS is per configuration). The CVXPY path
+    is timed on the first ``--cvxpy-steps`` steps of seed ``--seed``; the ratio compares it with
+    the fast path's same first steps of the same seed.
+    """
+    if args.episodes < 1 or args.cvxpy_steps < 0 or (args.steps is not None and args.steps < 1):
+        raise SystemExit("--episodes and --steps must be >= 1, --cvxpy-steps >= 0")
+    from baselines.registry import make_policy
+
+    horizon = make_policy("vo-mpc").horizon
+    rows = [_run_planner_config(scenario, n, args) for scenario, n in _planner_configs(args)]
+    targets = _planner_targets(rows)
+
+    lines = [
+        "| scenario | N | fast ms/agent-step median (p90) | fast ms/team step median (p90) "
+        "| CVXPY ms/agent-step median (steps) | CVXPY / fast | collision-free | all goals "
+        "| min distance (m) | peak RSS (MiB) |",
+        "|---|---:|---:|---:|---:|---:|---|---|---:|---:|",
+    ]
+    for r in rows:
+        f, c = r["fast"], r["cvxpy"]
+        cvx = f"{_fmt(c['agent_ms_median'])} ({c['calls']})" if c else "not run"
+        cells = [
+            r["scenario"],
+            str(r["n_agents"]),
+            f"{_fmt(f['agent_ms_median'], 3)} ({_fmt(f['agent_ms_p90'], 3)})",
+            f"{_fmt(f['team_ms_median'], 1)} ({_fmt(f['team_ms_p90'], 1)})",
+            cvx,
+            _fmt(r["ratio"], 1, "x"),
+            _yes_no(r["collision_free"]),
+            _yes_no(r["all_goals"]),
+            _fmt(r["min_distance"], 3),
+            _fmt(r["fast_peak_rss_mib"], 0),
+        ]
+        lines.append("| " + " | ".join(cells) + " |")
+    cut = f"cut at {args.steps} steps" if args.steps else "run to the end"
+    notes = [
+        f'`make_policy("vo-mpc")` (solver="dense", horizon {horizon}) on `paper4` and circle swaps, noise 1, '
+        f"{args.episodes} episode(s) per configuration from seed {args.seed} ({cut}), each in a fresh "
+        "process. ms/agent-step = `policy.act` wall time / live agents; team step = one `policy.act` call. "
+        f'CVXPY (`solver="cvxpy"`): the first {args.cvxpy_steps} steps of seed {args.seed}, circles up to '
+        f"N = {args.cvxpy_max_agents}; CVXPY / fast compares medians over the same steps of the same seed "
+        "(the fast path's first steps, not its whole episode). Peak RSS: `ru_maxrss` of the fast path's "
+        "process (interpreter and imports included).",
+    ]
+    for r in rows:
+        for e in r["errors"] + ([r["cvxpy_error"]] if r.get("cvxpy_error") else []):
+            notes.append(f"{r['scenario']}: CRASHED: {e}")
+        for ep in r["episode_rows"]:
+            if not ep["success"] or (not ep["goal_reached"] and args.steps is None):
+                notes.append(
+                    f"{r['scenario']} seed {ep['seed']}: {ep['collisions']} collision(s), min distance "
+                    f"{_fmt(ep['min_distance'], 3)} m, {ep['agents_at_goal']}/{ep['n_agents']} agents at "
+                    f"goal after {ep['steps']} of {ep['max_steps']} steps."
+                )
+    notes += [target_note(t) for t in targets]
+    data = {
+        "config": {
+            "sizes": args.sizes,
+            "steps": args.steps,
+            "cvxpy_steps": args.cvxpy_steps,
+            "cvxpy_max_agents": args.cvxpy_max_agents,
+            "episodes": args.episodes,
+            "seed": args.seed,
+            "policy": "vo-mpc",
+            "horizon": horizon,
+            "noise_scale": 1.0,
+        },
+        "rows": rows,
+        "targets": targets,
+    }
+    return BenchResult(data, "\n".join(lines), notes)
 
 
 # ----------------------------------------------------------------------------------------

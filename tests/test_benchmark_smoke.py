@@ -3,7 +3,9 @@
 
 from __future__ import annotations
 
+import importlib.util
 import json
+import math
 import subprocess
 import sys
 from pathlib import Path
@@ -20,16 +22,47 @@ except ImportError:
     HAVE_MPE2 = False
 
 
+def run_bench(tmp_path_factory, command: str, expect_in_stdout: str) -> dict:
+    """Run ``benchmark.py COMMAND --out FILE`` in a subprocess; the JSON file it wrote."""
+    out = tmp_path_factory.mktemp("bench") / "result.json"
+    cmd = [sys.executable, str(SCRIPT), *command.split(), "--out", str(out)]
+    proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=180)
+    assert proc.returncode == 0, proc.stderr
+    assert expect_in_stdout in proc.stdout  # the markdown table was printed
+    assert out.exists()
+    result = json.loads(out.read_text())
+    assert result["benchmark"] == command.split()[0]
+    assert result["date"]
+    for key in ("cpu", "cores", "python", "numpy"):
+        assert result["machine"][key]
+    return result
+
+
+def assert_finite(value, where: str = "result") -> None:
+    """Every number in a JSON value is finite (NaN and inf have no place in a result file)."""
+    if isinstance(value, dict):
+        for k, v in value.items():
+            assert_finite(v, f"{where}.{k}")
+    elif isinstance(value, list):
+        for i, v in enumerate(value):
+            assert_finite(v, f"{where}[{i}]")
+    elif isinstance(value, float):
+        assert math.isfinite(value), where
+
+
+def assert_met_or_not(result: dict) -> None:
+    """Targets are reported, never asserted: each has a verdict and a matching note."""
+    assert result["targets"]
+    for t in result["targets"]:
+        assert t["met"] in (True, False, None)
+        verdict = "not measured" if t["met"] is None else ("met" if t["met"] else "NOT met")
+        assert any(note.startswith(f"Target {t['name']}:") and note.endswith(f": {verdict}.")
+                   for note in result["notes"])  # fmt: skip
+
+
 @pytest.fixture(scope="module")
 def env_result(tmp_path_factory) -> dict:
-    out = tmp_path_factory.mktemp("bench") / "env.json"
-    args = [*"env --sizes 6 --steps 20 --repeats 1 --out".split(), str(out)]
-    cmd = [sys.executable, str(SCRIPT), *args]
-    proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=120)
-    assert proc.returncode == 0, proc.stderr
-    assert "| circle6 | 6 |" in proc.stdout  # the markdown table was printed
-    assert out.exists()
-    return json.loads(out.read_text())
+    return run_bench(tmp_path_factory, "env --sizes 6 --steps 20 --repeats 1", "| circle6 | 6 |")
 
 
 def _row(result: dict, scenario: str) -> dict:
@@ -38,11 +71,6 @@ def _row(result: dict, scenario: str) -> dict:
 
 
 def test_env_benchmark_json(env_result):
-    assert env_result["benchmark"] == "env"
-    assert env_result["date"]
-    machine = env_result["machine"]
-    for key in ("cpu", "cores", "python", "numpy"):
-        assert machine[key]
     assert [r["scenario"] for r in env_result["rows"]] == ["circle6", "paper4"]
     row = _row(env_result, "circle6")
     assert row["n_agents"] == 6
@@ -58,9 +86,62 @@ def test_env_benchmark_has_mpe2(env_result):
         assert row["ratio"] > 0
 
 
-def test_registry_lists_env_and_all():
+# ---------------------------------------------------------------------------- planner
+
+
+@pytest.fixture(scope="module")
+def planner_result(tmp_path_factory) -> dict:
+    # CVXPY on paper4 only (--cvxpy-max-agents 0 skips it on circles): three fresh processes
+    command = "planner --sizes 6 --steps 5 --cvxpy-steps 3 --cvxpy-max-agents 0"
+    return run_bench(tmp_path_factory, command, "| circle6 | 6 |")
+
+
+def test_planner_benchmark_json(planner_result):
+    assert_finite(planner_result)
+    assert planner_result["table"].startswith("| scenario | N |")
+    paper4, circle6 = planner_result["rows"]
+    assert (paper4["scenario"], circle6["scenario"]) == ("paper4", "circle6")
+    for row in (paper4, circle6):
+        stats = row["fast"]
+        assert stats["calls"] == 5
+        assert stats["agent_ms_median"] > 0 and stats["agent_ms_p90"] >= stats["agent_ms_median"]
+        assert stats["team_ms_median"] > 0
+        assert row["fast_peak_rss_mib"] > 0
+        assert row["completed"] and not row["errors"] and row["cvxpy_error"] is None
+        assert row["collision_free"] in (True, False)
+        assert row["all_goals"] is None  # cut at 5 steps: no verdict on the goals
+    for path in ("cvxpy", "fast_same_steps"):
+        assert paper4[path]["calls"] == 3 and paper4[path]["agent_ms_median"] > 0
+    assert paper4["ratio"] > 0 and paper4["cvxpy"]["peak_rss_mib"] > 0
+    assert circle6["cvxpy"] is None and circle6["ratio"] is None
+    assert "not run" in planner_result["table"]
+    assert_met_or_not(planner_result)
+    by_name = {t["name"]: t for t in planner_result["targets"]}
+    assert by_name["paper4 fast path"]["met"] is not None
+    assert by_name["circle200 memory"]["met"] is None  # not run at these sizes
+
+
+# ---------------------------------------------------------------------------- registry
+
+
+def test_registry_lists_every_benchmark_and_all():
     proc = subprocess.run(
         [sys.executable, str(SCRIPT), "--help"], cwd=ROOT, capture_output=True, text=True, timeout=60
     )
     assert proc.returncode == 0, proc.stderr
-    assert "env" in proc.stdout and "all" in proc.stdout
+    for name in ("env", "planner", "all"):
+        assert name in proc.stdout
+
+
+def test_all_builds_default_arguments_of_every_benchmark(monkeypatch):
+    """``all`` runs each benchmark with its defaults: those must parse (no run here: too slow)."""
+    spec = importlib.util.spec_from_file_location("benchmark_script", SCRIPT)
+    module = importlib.util.module_from_spec(spec)
+    monkeypatch.setitem(sys.modules, spec.name, module)  # dataclasses look their module up
+    monkeypatch.setattr(sys, "path", list(sys.path))  # the script prepends the project root
+    spec.loader.exec_module(module)
+    assert list(module.BENCHMARKS) == ["env", "planner"]
+    for bench in module.BENCHMARKS.values():
+        args = module.default_args(bench)
+        assert vars(args)
+    assert module.default_args(module.BENCHMARKS["planner"]).sizes == [50, 100, 200]
