@@ -5,6 +5,7 @@ Sub-commands (``python scripts/benchmark.py --help`` lists the registered ones):
 
     python scripts/benchmark.py env [--sizes 6 12 50 200] [--steps 300] [--repeats 3] [--out FILE]
     python scripts/benchmark.py planner [--sizes 50 100 200] [--cvxpy-steps 40] [--episodes 1]
+    python scripts/benchmark.py shield [--episodes 10] [--predictive-horizon 10]
     python scripts/benchmark.py all [--out-dir results/benchmarks]   # every registered benchmark
 
 Results go to ``results/benchmarks/<name>.json`` unless ``--out`` is given; the file holds the
@@ -717,6 +718,153 @@ def planner_benchmark(args: argparse.Namespace) -> BenchResult:
             "seed": args.seed,
             "policy": "vo-mpc",
             "horizon": horizon,
+            "noise_scale": 1.0,
+        },
+        "rows": rows,
+        "targets": targets,
+    }
+    return BenchResult(data, "\n".join(lines), notes)
+
+
+# ----------------------------------------------------------------------------------------
+# shield: VOShield cost per agent-step on paper4, one-step and predictive
+
+#: Issue #4's target: the shield's filter call, median ms per agent-step.
+SHIELD_TARGET_MS = 0.1
+#: What the shield benchmark keeps of each episode's row.
+SHIELD_EPISODE_KEYS = ("seed", "steps", "success", "goal_reached", "min_distance", "agent_steps",
+                       "interventions", "fallbacks")  # fmt: skip
+
+
+class ShieldTiming(Policy):
+    """The goal tracker behind a :class:`~baselines.shield.VOShield`, timing the two apart.
+
+    Like ``make_policy("goal+shield")`` (:class:`~baselines.shield.ShieldedPolicy`), but
+    ``goal_s`` / ``shield_s`` record the wall time (s) of the goal policy's ``act`` and of the
+    shield's ``filter`` on every step, ``live`` the agents; ``last_info`` is the shield's.
+    """
+
+    def __init__(self, goal: Policy, shield: Any) -> None:
+        super().__init__()
+        self.goal, self.shield = goal, shield
+        self.name = f"{goal.name}+shield"
+        self.goal_s: list[float] = []
+        self.shield_s: list[float] = []
+        self.live: list[int] = []
+
+    def reset(self, env: Any, seed: int | None = None) -> None:
+        super().reset(env, seed)
+        self.goal.reset(env, seed)
+        self.shield.reset(env, seed)
+
+    def act(self, observations: dict[str, np.ndarray], infos: dict[str, dict]) -> dict[str, np.ndarray]:
+        clock = time.perf_counter
+        t0 = clock()
+        proposals = self.goal.act(observations, infos)
+        t1 = clock()
+        actions = self.shield.filter(proposals, infos)
+        t2 = clock()
+        self.goal_s.append(t1 - t0)
+        self.shield_s.append(t2 - t1)
+        self.live.append(len(observations))
+        self.last_info = self.shield.last_info
+        return actions
+
+
+@benchmark(
+    "shield",
+    "VOShield filter cost per agent-step on paper4 (one-step and predictive), intervention rate",
+    arg("--episodes", type=int, default=10, help="episodes per variant (seeds seed, seed+1 ..)"),
+    arg("--steps", type=int, default=None, help="cut every episode at this many steps (default: full)"),
+    arg("--predictive-horizon", type=int, default=10, help="M of the predictive variant"),
+    arg("--scenario", default="paper4"),
+    arg("--seed", type=int, default=0),
+)
+def shield_benchmark(args: argparse.Namespace) -> BenchResult:
+    """Wall time of ``VOShield.filter`` per agent-step (ms), of the goal policy alone, interventions.
+
+    The variants' episodes are interleaved (seed by seed) so that both see the same machine load.
+    """
+    import vo_env
+    from baselines.evaluation import run_episode
+    from baselines.goal import GoalTracking
+    from baselines.shield import VOShield
+
+    if args.episodes < 1 or args.predictive_horizon < 2 or (args.steps is not None and args.steps < 1):
+        raise SystemExit("--episodes and --steps must be >= 1, --predictive-horizon >= 2")
+    env_options: dict[str, Any] = {"noise_scale": 1.0}
+    if args.steps is not None:
+        env_options["max_steps"] = args.steps
+    variants = {"one-step": 1, "predictive": args.predictive_horizon}
+    envs = {name: vo_env.parallel_env(args.scenario, **env_options) for name in variants}
+    policies = {name: ShieldTiming(GoalTracking(), VOShield(horizon=h)) for name, h in variants.items()}
+    episodes: dict[str, list[dict[str, Any]]] = {name: [] for name in variants}
+    for e in range(args.episodes):
+        for name in variants:
+            row = run_episode(envs[name], policies[name], args.seed + e)
+            episodes[name].append({k: row.get(k) for k in SHIELD_EPISODE_KEYS})
+    rows = []
+    for name, horizon in variants.items():
+        p, eps = policies[name], episodes[name]
+        agent_steps = sum(ep["agent_steps"] for ep in eps)
+        mind = [ep["min_distance"] for ep in eps if ep["min_distance"] is not None]
+        rows.append(
+            {
+                "variant": name,
+                "horizon": horizon,
+                "scenario": envs[name].scenario.name,
+                "episodes": len(eps),
+                "shield": call_stats(p.shield_s, p.live),
+                "goal": call_stats(p.goal_s, p.live),
+                "intervention_rate": sum(ep["interventions"] or 0 for ep in eps) / max(agent_steps, 1),
+                "agent_steps": agent_steps,
+                "fallbacks": sum(ep["fallbacks"] for ep in eps),
+                "fallback_rate": sum(ep["fallbacks"] for ep in eps) / max(agent_steps, 1),
+                "success_rate": float(np.mean([ep["success"] for ep in eps])),
+                "goal_rate": float(np.mean([ep["goal_reached"] for ep in eps])),
+                "min_distance": min(mind) if mind else None,
+                "episode_rows": eps,
+            }
+        )
+    targets = [
+        make_target(
+            f"shield {r['variant']}",
+            f"median <= {SHIELD_TARGET_MS} ms per agent-step",
+            _fmt(r["shield"]["agent_ms_median"], 4, " ms"),
+            r["shield"]["agent_ms_median"] <= SHIELD_TARGET_MS,
+        )
+        for r in rows
+    ]
+    lines = [
+        "| variant | scenario | shield ms/agent-step median (p90) | goal policy ms/agent-step median "
+        "| shield ms/team step median | intervention rate | fallback rate | collision-free episodes "
+        "| goal rate | min distance (m) |",
+        "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|",
+    ]
+    for r in rows:
+        s = r["shield"]
+        lines.append(
+            f"| {r['variant']} (M = {r['horizon']}) | {r['scenario']} | {_fmt(s['agent_ms_median'], 4)} "
+            f"({_fmt(s['agent_ms_p90'], 4)}) | {_fmt(r['goal']['agent_ms_median'], 4)} "
+            f"| {_fmt(s['team_ms_median'], 3)} | {r['intervention_rate']:.3f} | {r['fallback_rate']:.3f} "
+            f"| {r['success_rate']:.2f} | {r['goal_rate']:.2f} | {_fmt(r['min_distance'], 3)} |"
+        )
+    cut = f"cut at {args.steps} steps" if args.steps else "run to the end"
+    notes = [
+        f"The goal tracker behind `VOShield(horizon=M)` (as `goal+shield`), {args.episodes} episode(s) per "
+        f"variant from seed {args.seed} ({cut}), noise scale 1, episodes of the variants interleaved. "
+        "ms/agent-step = wall time of `VOShield.filter` (the goal policy's `act` timed apart) / live "
+        "agents; intervention rate = agent-steps the shield changed / agent-steps; fallback rate = "
+        "agent-steps where no input satisfied every row (softened) / agent-steps.",
+        *(target_note(t) for t in targets),
+    ]
+    data = {
+        "config": {
+            "episodes": args.episodes,
+            "steps": args.steps,
+            "scenario": args.scenario,
+            "predictive_horizon": args.predictive_horizon,
+            "seed": args.seed,
             "noise_scale": 1.0,
         },
         "rows": rows,

@@ -121,6 +121,26 @@ def test_planner_benchmark_json(planner_result):
     assert by_name["circle200 memory"]["met"] is None  # not run at these sizes
 
 
+# ---------------------------------------------------------------------------- shield
+
+
+@pytest.fixture(scope="module")
+def shield_result(tmp_path_factory) -> dict:
+    return run_bench(tmp_path_factory, "shield --episodes 1 --steps 20", "| one-step (M = 1) | paper4 |")
+
+
+def test_shield_benchmark_json(shield_result):
+    assert_finite(shield_result)
+    assert [r["variant"] for r in shield_result["rows"]] == ["one-step", "predictive"]
+    for row in shield_result["rows"]:
+        assert row["shield"]["calls"] == 20
+        assert row["shield"]["agent_ms_median"] > 0 and row["goal"]["agent_ms_median"] > 0
+        assert 0.0 <= row["intervention_rate"] <= 1.0
+        assert 0.0 <= row["fallback_rate"] <= row["intervention_rate"]
+        assert 0.0 <= row["success_rate"] <= 1.0
+    assert_met_or_not(shield_result)
+
+
 # ---------------------------------------------------------------------------- registry
 
 
@@ -129,7 +149,7 @@ def test_registry_lists_every_benchmark_and_all():
         [sys.executable, str(SCRIPT), "--help"], cwd=ROOT, capture_output=True, text=True, timeout=60
     )
     assert proc.returncode == 0, proc.stderr
-    for name in ("env", "planner", "all"):
+    for name in ("env", "planner", "shield", "all"):
         assert name in proc.stdout
 
 
@@ -140,7 +160,7 @@ def test_all_builds_default_arguments_of_every_benchmark(monkeypatch):
     monkeypatch.setitem(sys.modules, spec.name, module)  # dataclasses look their module up
     monkeypatch.setattr(sys, "path", list(sys.path))  # the script prepends the project root
     spec.loader.exec_module(module)
-    assert list(module.BENCHMARKS) == ["env", "planner"]
+    assert list(module.BENCHMARKS) == ["env", "planner", "shield"]
     for bench in module.BENCHMARKS.values():
         args = module.default_args(bench)
         assert vars(args)
