@@ -6,6 +6,7 @@ Sub-commands (``python scripts/benchmark.py --help`` lists the registered ones):
     python scripts/benchmark.py env [--sizes 6 12 50 200] [--steps 300] [--repeats 3] [--out FILE]
     python scripts/benchmark.py planner [--sizes 50 100 200] [--cvxpy-steps 40] [--episodes 1]
     python scripts/benchmark.py shield [--episodes 10] [--predictive-horizon 10]
+    python scripts/benchmark.py sweep [--policy vo-mpc] [--scenario paper1] [--episodes 12] [--workers 2]
     python scripts/benchmark.py all [--out-dir results/benchmarks]   # every registered benchmark
 
 Results go to ``results/benchmarks/<name>.json`` unless ``--out`` is given; the file holds the
@@ -866,6 +867,132 @@ def shield_benchmark(args: argparse.Namespace) -> BenchResult:
             "predictive_horizon": args.predictive_horizon,
             "seed": args.seed,
             "noise_scale": 1.0,
+        },
+        "rows": rows,
+        "targets": targets,
+    }
+    return BenchResult(data, "\n".join(lines), notes)
+
+
+# ----------------------------------------------------------------------------------------
+# sweep: episodes per second of baselines.evaluation.evaluate, serial vs processes vs Ray
+
+#: "close to 2x" with 2 workers: at least this parallel efficiency (speed-up / workers).
+SWEEP_MIN_EFFICIENCY = 0.85
+#: Row keys that are wall-clock measurements (differ between runs); everything else must match.
+TIMING_KEYS = ("solve_ms_median", "solve_ms_p90")
+
+
+def _ray_available() -> bool:
+    import importlib.util
+
+    return importlib.util.find_spec("ray") is not None
+
+
+def _metrics(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    return [{k: v for k, v in r.items() if k not in TIMING_KEYS} for r in rows]
+
+
+@benchmark(
+    "sweep",
+    "episodes per second of baselines.evaluation.evaluate: serial vs local processes vs Ray",
+    arg("--policy", default="vo-mpc"),
+    arg("--scenario", default="paper1"),
+    arg("--n-agents", type=int, default=None, help="agents of a generated scenario (circle, random ..)"),
+    arg("--episodes", type=int, default=12),
+    arg("--steps", type=int, default=None, help="cut every episode at this many steps (default: full)"),
+    arg("--workers", type=int, default=2, help="local processes / Ray workers of the parallel runs"),
+    arg("--no-ray", action="store_true", help="skip the Ray backend even if Ray is installed"),
+    arg("--seed", type=int, default=0),
+)
+def sweep_benchmark(args: argparse.Namespace) -> BenchResult:
+    """Wall time (s) and episodes per second of one ``evaluate`` call per backend, same episodes.
+
+    The wall time includes starting the workers (process pool, Ray cluster). The per-episode
+    metrics of every backend are compared with the serial run's (timing keys left out).
+    """
+    from baselines.evaluation import EvalSpec, evaluate
+
+    if args.episodes < 1 or args.workers < 2 or (args.steps is not None and args.steps < 1):
+        raise SystemExit("--episodes and --steps must be >= 1, --workers >= 2")
+    env_options: dict[str, Any] = {"scenario": args.scenario, "noise_scale": 1.0}
+    if args.n_agents is not None:
+        env_options["n_agents"] = args.n_agents
+    if args.steps is not None:
+        env_options["max_steps"] = args.steps
+    spec = EvalSpec(args.policy, env_options=env_options)
+    modes = [("serial", 1, "local"), (f"{args.workers} local processes", args.workers, "local")]
+    ray_status = "skipped (--no-ray)" if args.no_ray else ("run" if _ray_available() else "ray not installed")
+    if ray_status == "run":
+        modes.append((f"Ray, {args.workers} workers", args.workers, "ray"))
+
+    rows: list[dict[str, Any]] = []
+    serial_metrics = None
+    for label, workers, backend in modes:
+        t0 = time.perf_counter()
+        result = evaluate(
+            spec, args.episodes, seed=args.seed, workers=workers, backend=backend, progress=False
+        )
+        seconds = time.perf_counter() - t0
+        metrics = _metrics(result)
+        serial_metrics = metrics if serial_metrics is None else serial_metrics
+        rows.append(
+            {
+                "mode": label,
+                "workers": workers,
+                "backend": backend,
+                "episodes": len(result),
+                "seconds": seconds,
+                "episodes_per_s": len(result) / seconds,
+                "agent_steps": sum(r["agent_steps"] for r in result),
+                "same_metrics_as_serial": metrics == serial_metrics,
+                "success_rate": float(np.mean([r["success"] for r in result])),
+            }
+        )
+        print(
+            f"  {label}: {seconds:.1f} s, {len(result) / seconds:.2f} episodes/s", file=sys.stderr, flush=True
+        )
+    for r in rows:
+        r["speedup"] = r["episodes_per_s"] / rows[0]["episodes_per_s"]
+    lines = [
+        "| mode | episodes | wall time (s) | episodes/s | speed-up vs serial | same metrics as serial |",
+        "|---|---:|---:|---:|---:|---|",
+    ]
+    for r in rows:
+        lines.append(
+            f"| {r['mode']} | {r['episodes']} | {r['seconds']:.1f} | {r['episodes_per_s']:.2f} "
+            f"| {r['speedup']:.2f}x | {_yes_no(r['same_metrics_as_serial'])} |"
+        )
+    if ray_status != "run":
+        lines.append(f"| Ray, {args.workers} workers | - | {ray_status} | - | - | - |")
+    local = rows[1]
+    need = SWEEP_MIN_EFFICIENCY * args.workers
+    targets = [
+        make_target(
+            f"{args.workers} local processes",
+            f"speed-up >= {need:.2f}x (close to {args.workers}x)",
+            f"{local['speedup']:.2f}x",
+            local["speedup"] >= need,
+        )
+    ]
+    cut = f"cut at {args.steps} steps" if args.steps else "run to the end"
+    notes = [
+        f"`evaluate(EvalSpec({args.policy!r}, {env_options}), {args.episodes}, seed={args.seed}, workers, "
+        f"backend)`, episodes {cut}; wall time of the whole call, worker start-up included. "
+        f"{usable_cores()} usable core(s) on this machine (shared with other work: a speed-up below "
+        "the worker count can be the machine, not the code).",
+        *(target_note(t) for t in targets),
+    ]
+    if ray_status != "run":
+        notes.append(f"Ray backend: {ray_status}.")
+    data = {
+        "config": {
+            "policy": args.policy,
+            "env_options": env_options,
+            "episodes": args.episodes,
+            "workers": args.workers,
+            "seed": args.seed,
+            "ray": ray_status,
         },
         "rows": rows,
         "targets": targets,

@@ -141,6 +141,29 @@ def test_shield_benchmark_json(shield_result):
     assert_met_or_not(shield_result)
 
 
+# ---------------------------------------------------------------------------- sweep
+
+
+@pytest.fixture(scope="module")
+def sweep_result(tmp_path_factory) -> dict:
+    return run_bench(tmp_path_factory, "sweep --episodes 2 --steps 20", "| serial | 2 |")
+
+
+def test_sweep_benchmark_json(sweep_result):
+    assert_finite(sweep_result)
+    rows = sweep_result["rows"]
+    assert [r["workers"] for r in rows[:2]] == [1, 2]
+    for row in rows:
+        assert row["episodes"] == 2
+        assert row["episodes_per_s"] > 0 and row["speedup"] > 0
+        assert row["same_metrics_as_serial"] is True  # parallel runs give the serial run's episodes
+    assert rows[0]["speedup"] == 1.0
+    if importlib.util.find_spec("ray") is None:
+        assert sweep_result["config"]["ray"] == "ray not installed"
+        assert "ray not installed" in sweep_result["table"]
+    assert_met_or_not(sweep_result)
+
+
 # ---------------------------------------------------------------------------- registry
 
 
@@ -149,7 +172,7 @@ def test_registry_lists_every_benchmark_and_all():
         [sys.executable, str(SCRIPT), "--help"], cwd=ROOT, capture_output=True, text=True, timeout=60
     )
     assert proc.returncode == 0, proc.stderr
-    for name in ("env", "planner", "shield", "all"):
+    for name in ("env", "planner", "shield", "sweep", "all"):
         assert name in proc.stdout
 
 
@@ -160,7 +183,7 @@ def test_all_builds_default_arguments_of_every_benchmark(monkeypatch):
     monkeypatch.setitem(sys.modules, spec.name, module)  # dataclasses look their module up
     monkeypatch.setattr(sys, "path", list(sys.path))  # the script prepends the project root
     spec.loader.exec_module(module)
-    assert list(module.BENCHMARKS) == ["env", "planner", "shield"]
+    assert list(module.BENCHMARKS) == ["env", "planner", "shield", "sweep"]
     for bench in module.BENCHMARKS.values():
         args = module.default_args(bench)
         assert vars(args)
