@@ -18,6 +18,7 @@ from vo_env.scenarios import Scenario
 
 ROOT = Path(__file__).resolve().parents[1]
 SHIPPED = ROOT / "models" / "ppo_circle6.zip"
+SHIPPED_SHIELD = ROOT / "models" / "ppo_shield_circle6.zip"  # trained with the shield in the loop
 
 
 def load_train_script():
@@ -174,11 +175,11 @@ def test_train_script_end_to_end_then_evaluate(tmp_path):
 
 
 # ------------------------------------------------------------------------------ SB3Policy
-@pytest.mark.skipif(not SHIPPED.exists(), reason="models/ppo_circle6.zip not shipped")
-def test_shipped_model_loads_and_acts_in_one_batched_call():
+@pytest.mark.parametrize("path", [SHIPPED, SHIPPED_SHIELD], ids=["ppo", "ppo-shield-trained"])
+def test_shipped_model_loads_and_acts_in_one_batched_call(path):
     from agents.sb3_policy import SB3Policy
 
-    policy = SB3Policy(SHIPPED)
+    policy = SB3Policy(path)
     env = vo_env.parallel_env("circle", n_agents=6)
     obs, infos = env.reset(seed=0)
     policy.reset(env, seed=0)
