@@ -688,6 +688,13 @@ class CvxpyTrackingQP(_TrackingQPBase):
     Arguments as :class:`DenseTrackingQP`, plus ``max_rows_per_step`` (default
     ``ceil(max_rows / N)``) and ``solver_options`` for Clarabel (via ``problem.solve``). The
     warm start is ignored (Clarabel is an interior-point solver).
+
+    ``slack_layout = (per, sep)`` declares the planners' slack structure: a row at step ``k``
+    with slack ``l`` belongs to group ``l // per`` and ``l % per == min(k - 1, sep)`` (the first
+    ``sep`` steps of a group have a slack each, later steps share one). Slots are then laid out
+    by (group, step), so the slot-to-slack map is a constant sparse matrix instead of the dense
+    (C, L) Parameter: the canonicalised problem has ~1% of the nonzeros and Clarabel solves it
+    about an order of magnitude faster. Rows that break the declared layout raise ValueError.
     """
 
     def __init__(
@@ -704,6 +711,7 @@ class CvxpyTrackingQP(_TrackingQPBase):
         velocity_index: tuple[int, ...] = (2, 3),
         max_rows_per_step: int | None = None,
         solver_options: dict[str, Any] | None = None,
+        slack_layout: tuple[int, int] | None = None,
     ) -> None:
         import cvxpy as cp
 
@@ -711,10 +719,26 @@ class CvxpyTrackingQP(_TrackingQPBase):
             dynamics, horizon, max_rows, max_slacks, Q, R, v_max, u_max, rho, velocity_index
         )
         n, nx, nu, nl = self.horizon, self.nx, self.nu, self.max_slacks
-        if max_rows_per_step is None:
-            max_rows_per_step = -(-self.max_rows // n)
-        self.max_rows_per_step = _count(max_rows_per_step, "max_rows_per_step", 0)
-        nc = n * self.max_rows_per_step
+        self.slack_layout: tuple[int, int, int, int] | None = None
+        slack_of_slot = None
+        if slack_layout is not None:
+            per, sep = (_count(v, "slack_layout", 0) for v in slack_layout)
+            if per < 1 or sep >= per or nl % per:
+                raise ValueError(f"slack_layout (per, sep) needs 0 <= sep < per and max_slacks % per == 0, "
+                                 f"got {slack_layout!r} with max_slacks={nl}")  # fmt: skip
+            groups = nl // per
+            cell = -(-self.max_rows // (groups * n)) if groups else 0
+            self.slack_layout = (per, sep, groups, cell)
+            self.max_rows_per_step = groups * cell
+            nc = groups * n * cell
+            slot_step = np.tile(np.repeat(np.arange(1, n + 1), cell), groups)
+            slack_of_slot = np.repeat(np.arange(groups), n * cell) * per + np.minimum(slot_step - 1, sep)
+        else:
+            if max_rows_per_step is None:
+                max_rows_per_step = -(-self.max_rows // n)
+            self.max_rows_per_step = _count(max_rows_per_step, "max_rows_per_step", 0)
+            nc = n * self.max_rows_per_step
+            slot_step = np.repeat(np.arange(1, n + 1), self.max_rows_per_step)
         self.n_slots = nc
         self.solver_options = {**CLARABEL_TOLERANCES, **(solver_options or {})}
         self._cp = cp
@@ -747,11 +771,14 @@ class CvxpyTrackingQP(_TrackingQPBase):
         if nc and nl:
             self.G_par = cp.Parameter((nc, nx), name="G")
             self.h_par = cp.Parameter(nc, name="h")
-            self.S_par = cp.Parameter((nc, nl), name="S")
-            slot_step = np.repeat(np.arange(1, n + 1), self.max_rows_per_step)
             sel = sp.csr_matrix((np.ones(nc), (np.arange(nc), slot_step)), shape=(nc, n + 1))
             lhs = cp.sum(cp.multiply(self.G_par, sel @ x), axis=1)
-            cons.append(lhs >= self.h_par - self.S_par @ s)
+            if slack_of_slot is None:
+                self.S_par = cp.Parameter((nc, nl), name="S")
+                cons.append(lhs >= self.h_par - self.S_par @ s)
+            else:
+                pick = sp.csr_matrix((np.ones(nc), (np.arange(nc), slack_of_slot)), shape=(nc, nl))
+                cons.append(lhs >= self.h_par - pick @ s)
         self.problem = cp.Problem(cp.Minimize(cost), cons)
 
     def _slots(self, c: _Checked) -> np.ndarray:
@@ -759,6 +786,8 @@ class CvxpyTrackingQP(_TrackingQPBase):
         m = c.step.shape[0]
         if m == 0:
             return np.zeros(0, dtype=np.int64)
+        if self.slack_layout is not None:
+            return self._layout_slots(c)
         per = self.max_rows_per_step
         counts = np.bincount(c.step, minlength=self.horizon + 1)
         if counts.max() > per:
@@ -768,6 +797,25 @@ class CvxpyTrackingQP(_TrackingQPBase):
         start = np.concatenate(([0], np.cumsum(counts)))[c.step[order]]
         slot = np.empty(m, dtype=np.int64)
         slot[order] = (c.step[order] - 1) * per + (np.arange(m) - start)
+        return slot
+
+    def _layout_slots(self, c: _Checked) -> np.ndarray:
+        """Slots under ``slack_layout``: block (group, step), ``cell`` rows each."""
+        per, sep, groups, cell = self.slack_layout
+        group, own = np.divmod(c.slack, per)
+        bad = own != np.minimum(c.step - 1, sep)
+        if bad.any():
+            i = int(np.flatnonzero(bad)[0])
+            raise ValueError(f"row {i}: slack {c.slack[i]} at step {c.step[i]} breaks slack_layout "
+                             f"(per={per}, sep={sep})")  # fmt: skip
+        block = group * self.horizon + (c.step - 1)
+        counts = np.bincount(block, minlength=groups * self.horizon)
+        if counts.max() > cell:
+            raise ValueError(f"{counts.max()} rows share one (group, step) block; at most {cell} fit")
+        order = np.argsort(block, kind="stable")
+        start = np.concatenate(([0], np.cumsum(counts)))[block[order]]
+        slot = np.empty(len(block), dtype=np.int64)
+        slot[order] = block[order] * cell + (np.arange(len(block)) - start)
         return slot
 
     def solve(self, data: QPData) -> QPSolution:
@@ -781,10 +829,12 @@ class CvxpyTrackingQP(_TrackingQPBase):
         if self.n_slots and self.max_slacks:
             g = np.zeros((self.n_slots, self.nx))
             h = np.full(self.n_slots, -1.0)
-            sel = np.zeros((self.n_slots, self.max_slacks))
             g[slot], h[slot] = c.G, c.h
-            sel[slot, c.slack] = 1.0
-            self.G_par.value, self.h_par.value, self.S_par.value = g, h, sel
+            self.G_par.value, self.h_par.value = g, h
+            if self.slack_layout is None:
+                sel = np.zeros((self.n_slots, self.max_slacks))
+                sel[slot, c.slack] = 1.0
+                self.S_par.value = sel
         try:
             with warnings.catch_warnings():  # "may be inaccurate": reported in the status
                 warnings.simplefilter("ignore", UserWarning)

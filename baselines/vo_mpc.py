@@ -178,7 +178,8 @@ class MPCBase(Policy):
                     self.dynamics, soft_solver_options={"eps_prox": 1.0}, **options
                 )
             else:
-                self._solver = CvxpyTrackingQP(self.dynamics, **options)
+                per = self.separate_slack_steps + 1
+                self._solver = CvxpyTrackingQP(self.dynamics, slack_layout=(per, per - 1), **options)
             self._solver_key = key
         tracker_cls = BatchTeamTracker if self.tracker_kind == "batch" else FilterpyTeamTracker
         self.tracker = tracker_cls(self.dt, self.noise, accel_psd=self.accel_psd)

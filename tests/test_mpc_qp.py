@@ -397,3 +397,34 @@ def test_too_many_rows_per_step_and_bad_config(dyn: DoubleIntegrator, cvx: Cvxpy
         DenseTrackingQP(dyn, rho=-1.0)
     with pytest.raises(ValueError, match="backend"):
         DenseTrackingQP(dyn, backend="osqp")
+
+
+# ---------------------------------------------------------------------------- slack layout
+def test_slack_layout_agrees_with_the_generic_reference(dyn: DoubleIntegrator, dense: DenseTrackingQP, cvx):
+    """The (group, step) slot layout is the same problem with a constant slot-to-slack map."""
+    laid = CvxpyTrackingQP(dyn, horizon=N, max_rows=C, max_slacks=L, slack_layout=(1, 0))
+    assert laid.problem.is_dpp() and not hasattr(laid, "S_par")
+    rng = np.random.default_rng(11)
+    for kind in ("vel", "pos"):
+        data, _ = feasible_rows(rng, dyn, dense, kind)
+        assert_agree(laid.solve(data), cvx.solve(data))
+    data, xu = feasible_rows(rng, dyn, dense, "vel", n_nb=3)  # infeasible: positive slacks
+    data.h[: data.n_rows] = np.einsum("ci,ci->c", data.G, xu[data.step]) + 2.0
+    a, b = laid.solve(data), cvx.solve(data)
+    assert_agree(a, b)
+    assert np.all(a.slack[:3] > 0.1)
+    # the planners' layout: 3 separate slacks per group, later steps share the fourth
+    laid3 = CvxpyTrackingQP(dyn, horizon=N, max_rows=2 * N, max_slacks=8, slack_layout=(4, 3))
+    steps = np.arange(1, N + 1)
+    slack = np.concatenate([g * 4 + np.minimum(steps - 1, 3) for g in (0, 1)])
+    x0, xref = reference(rng)
+    g = np.tile([0.0, 0.0, 1.0, 0.0], (2 * N, 1))
+    h = np.full(2 * N, x0[2] + 0.6)  # unreachable at steps 1-2: slack on the separate ones
+    ok = QPData(x0, xref, g, h, np.tile(steps, 2), slack, 2 * N)
+    generic = CvxpyTrackingQP(dyn, horizon=N, max_rows=2 * N, max_slacks=8)
+    assert_agree(laid3.solve(ok), generic.solve(ok))
+    broken = QPData(x0, xref, g, h, np.tile(steps, 2), np.zeros(2 * N, int), 2 * N)
+    with pytest.raises(ValueError, match="slack_layout"):
+        laid3.solve(broken)
+    with pytest.raises(ValueError, match="slack_layout"):
+        CvxpyTrackingQP(dyn, horizon=N, max_rows=C, max_slacks=L, slack_layout=(3, 0))  # 8 % 3
