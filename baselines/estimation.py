@@ -596,3 +596,37 @@ class BatchTeamTracker(_CVTrackerBase):
         hi = int(np.searchsorted(self._obs, observer, side="right"))
         means, covs = self._to_full(self._x[..., lo:hi], self._P[..., lo:hi])
         return self._tgt[lo:hi].copy(), means, covs
+
+
+class ActivitySplitTracker:
+    """Two team trackers: one for neighbours that manoeuvre, one for those that do not.
+
+    Finished agents and constant-velocity movers do not accelerate; tracking them with the
+    manoeuvring model (``accel_psd`` 25) keeps their velocity estimate as noisy as a raw
+    measurement, and the chance constraints then repel agents from a parked neighbour. Here
+    measurements flagged inactive go to a second tracker with ``passive_accel_psd`` (default 0,
+    the exact constant-velocity model). A pair seen by both (for ``max_missed`` steps after a
+    neighbour finishes, the old track coasts) is reported once, from the passive tracker.
+    """
+
+    def __init__(self, active: TeamTracker, passive: TeamTracker) -> None:
+        self.active, self.passive = active, passive
+
+    def update_split(self, observers, targets, z, is_active) -> None:
+        flag = np.asarray(is_active, dtype=bool)
+        observers, targets, z = np.asarray(observers), np.asarray(targets), np.asarray(z).reshape(-1, 4)
+        self.active.update(observers[flag], targets[flag], z[flag])
+        self.passive.update(observers[~flag], targets[~flag], z[~flag])
+
+    def update(self, observers, targets, z) -> None:  # every measurement manoeuvres
+        self.update_split(observers, targets, z, np.ones(len(np.asarray(observers)), dtype=bool))
+
+    def all_estimates(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        oa, ta, ma, ca = self.active.all_estimates()
+        op, tp, mp_, cp_ = self.passive.all_estimates()
+        width = int(max(ta.max(initial=-1), tp.max(initial=-1))) + 1
+        dup = np.isin(oa * width + ta, op * width + tp)
+        keep = ~dup
+        return (np.concatenate([oa[keep], op]), np.concatenate([ta[keep], tp]),
+                np.concatenate([ma[keep], mp_]), np.concatenate([ca[keep], cp_]))  # fmt: skip
+

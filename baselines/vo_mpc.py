@@ -38,6 +38,7 @@ import numpy as np
 
 from baselines.estimation import (
     DEFAULT_ACCEL_PSD,
+    ActivitySplitTracker,
     BatchTeamTracker,
     FilterpyTeamTracker,
     cv_horizon,
@@ -79,6 +80,9 @@ class MPCBase(Policy):
         accel_psd: the Kalman filters' unknown-acceleration spectral density, m^2/s^3
             (default 25: the env's 5 m/s^2 bound; see :mod:`baselines.estimation`).
         prediction_accel_psd: the same for the open-loop horizon prediction of neighbours.
+        passive_accel_psd: if set, neighbours that do not avoid (finished agents, movers) are
+            tracked by a second filter with this psd (:class:`ActivitySplitTracker`); default
+            off (one filter for all).
         noise: the planner's noise model; default: the environment's (a perfect model).
         rho: L1 slack penalty weight.
         separate_slack_steps: the first this many steps of each neighbour get a slack each, the
@@ -104,8 +108,12 @@ class MPCBase(Policy):
         noise: NoiseSpec | None = None,
         rho: float | None = None,
         separate_slack_steps: int = 8,
+        passive_accel_psd: float | None = None,
     ) -> None:
         super().__init__()
+        if passive_accel_psd is not None and not (np.isfinite(passive_accel_psd) and passive_accel_psd >= 0):
+            raise ValueError(f"passive_accel_psd must be a number >= 0 or None, got {passive_accel_psd!r}")
+        self.passive_accel_psd = None if passive_accel_psd is None else float(passive_accel_psd)
         if isinstance(separate_slack_steps, bool) or not isinstance(separate_slack_steps, (int, np.integer)) \
                 or separate_slack_steps < 0:  # fmt: skip
             raise ValueError(f"separate_slack_steps must be an integer >= 0, got {separate_slack_steps!r}")
@@ -147,6 +155,7 @@ class MPCBase(Policy):
             "noise": None if self.model_noise is None else repr(self.model_noise),
             "rho": self.rho,
             "separate_slack_steps": self.separate_slack_steps,
+            **({} if self.passive_accel_psd is None else {"passive_accel_psd": self.passive_accel_psd}),
         }
 
     # ------------------------------------------------------------------ episode set-up
@@ -183,6 +192,9 @@ class MPCBase(Policy):
             self._solver_key = key
         tracker_cls = BatchTeamTracker if self.tracker_kind == "batch" else FilterpyTeamTracker
         self.tracker = tracker_cls(self.dt, self.noise, accel_psd=self.accel_psd)
+        if self.passive_accel_psd is not None:
+            passive = tracker_cls(self.dt, self.noise, accel_psd=self.passive_accel_psd)
+            self.tracker = ActivitySplitTracker(self.tracker, passive)
         q_pred = cv_process_noise(self.dt, self.noise, self.prediction_accel_psd)
         self._pred_Fk, self._pred_Qk = cv_horizon(self.dt, q_pred, self.horizon)
         n_entities = env.scenario.n_agents + env.scenario.n_obstacles

@@ -9,6 +9,7 @@ from hypothesis import strategies as st
 
 from baselines.estimation import (
     MEASUREMENT_FLOOR,
+    ActivitySplitTracker,
     BatchTeamTracker,
     FilterpyTeamTracker,
     TeamTracker,
@@ -403,3 +404,27 @@ def test_bad_parameters_rejected(cls, kwargs):
     args = {"dt": DT, "noise": NoiseSpec.paper(1.0)} | kwargs
     with pytest.raises(ValueError):
         cls(**args)
+
+
+def test_activity_split_tracker_routes_and_reports_each_pair_once():
+    """Inactive targets go to the passive (exact CV) filter; a pair in both is reported once."""
+    noise = NoiseSpec(scale=1.0)
+    split = ActivitySplitTracker(BatchTeamTracker(DT, noise, 25.0), BatchTeamTracker(DT, noise, 0.0))
+    rng = np.random.default_rng(0)
+    obs, tgt = np.array([0, 0, 1]), np.array([1, 2, 2])
+    for _ in range(30):  # all three pairs manoeuvre
+        split.update_split(obs, tgt, rng.normal(0, 0.1, (3, 4)), np.array([True, True, True]))
+    for _ in range(3):  # target 2 finishes: its pairs move to the passive filter (old tracks coast)
+        split.update_split(obs, tgt, rng.normal(0, 0.1, (3, 4)), np.array([True, False, False]))
+    o, t, means, covs = split.all_estimates()
+    assert sorted(zip(o.tolist(), t.tolist(), strict=True)) == [(0, 1), (0, 2), (1, 2)]  # no duplicates
+    t_active, _, _ = split.active.estimates(0)
+    t_passive, _, _ = split.passive.estimates(0)
+    assert 2 in t_active and 2 in t_passive  # the coasting track exists but is not reported
+    # the passive filter's velocity variance shrinks below the manoeuvring one's
+    for _ in range(60):
+        split.update_split(obs, tgt, rng.normal(0, 0.1, (3, 4)), np.array([True, False, False]))
+    t_now, _, cov_now = split.passive.estimates(0)
+    t_act, _, cov_act = split.active.estimates(0)
+    assert 2 not in t_act  # dropped after max_missed
+    assert cov_now[list(t_now).index(2)][2, 2] < 0.5 * cov_act[list(t_act).index(1)][2, 2]

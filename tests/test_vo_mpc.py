@@ -150,6 +150,7 @@ def test_paper_mode_and_det_mpc_run_and_report_slack():
         ({"slack_urgency": -0.1}, "slack_urgency"),
         ({"head_on_band": -1.0}, "head_on_band"),
         ({"position_delta": 1.5}, "position_delta"),
+        ({"passive_accel_psd": -1.0}, "passive_accel_psd"),
     ],
 )
 def test_bad_options_are_rejected(options, message):
