@@ -221,6 +221,18 @@ def _positive(value: Any, name: str) -> float:
     return v
 
 
+def _place_in_blocks(block: np.ndarray, counts: np.ndarray, capacity: int) -> np.ndarray:
+    """Slot ``block * capacity + j`` of each row, ``j`` its rank (in row order) within its block.
+
+    ``counts[b]`` is the number of rows in block ``b`` (already checked to be <= ``capacity``).
+    """
+    order = np.argsort(block, kind="stable")
+    start = np.concatenate(([0], np.cumsum(counts)))[block[order]]
+    slot = np.empty(len(block), dtype=np.int64)
+    slot[order] = block[order] * capacity + (np.arange(len(block)) - start)
+    return slot
+
+
 def _count(value: Any, name: str, minimum: int) -> int:
     if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < minimum:
         raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
@@ -793,11 +805,7 @@ class CvxpyTrackingQP(_TrackingQPBase):
         if counts.max() > per:
             k = int(np.argmax(counts))
             raise ValueError(f"step: {counts[k]} rows at step {k} exceed max_rows_per_step={per}")
-        order = np.argsort(c.step, kind="stable")
-        start = np.concatenate(([0], np.cumsum(counts)))[c.step[order]]
-        slot = np.empty(m, dtype=np.int64)
-        slot[order] = (c.step[order] - 1) * per + (np.arange(m) - start)
-        return slot
+        return _place_in_blocks(c.step - 1, counts[1:], per)
 
     def _layout_slots(self, c: _Checked) -> np.ndarray:
         """Slots under ``slack_layout``: block (group, step), ``cell`` rows each."""
@@ -812,11 +820,7 @@ class CvxpyTrackingQP(_TrackingQPBase):
         counts = np.bincount(block, minlength=groups * self.horizon)
         if counts.max() > cell:
             raise ValueError(f"{counts.max()} rows share one (group, step) block; at most {cell} fit")
-        order = np.argsort(block, kind="stable")
-        start = np.concatenate(([0], np.cumsum(counts)))[block[order]]
-        slot = np.empty(len(block), dtype=np.int64)
-        slot[order] = block[order] * cell + (np.arange(len(block)) - start)
-        return slot
+        return _place_in_blocks(block, counts, cell)
 
     def solve(self, data: QPData) -> QPSolution:
         """Solve one instance with Clarabel through CVXPY (no warm start)."""

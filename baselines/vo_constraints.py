@@ -133,15 +133,15 @@ def feed_tracker(
     observers = np.repeat(np.asarray(hosts, dtype=int), counts)
     targets = np.concatenate(ids).astype(int) if ids else np.zeros(0, int)
     z = np.concatenate([nb["states"] for nb in neighbor_infos]).reshape(-1, 4) if ids else np.zeros((0, 4))
-    if hasattr(tracker, "update_split"):
-        flags = [nb.get("active", nb["is_agent"]) for nb in neighbor_infos]
-        is_active = np.concatenate(flags).astype(bool) if ids else np.zeros(0, bool)
+    flags = [nb.get("active", nb["is_agent"]) for nb in neighbor_infos]
+    is_active = np.concatenate(flags).astype(bool) if ids else np.zeros(0, bool)
+    if hasattr(tracker, "update_split"):  # an ActivitySplitTracker routes by the flags
         tracker.update_split(observers, targets, z, is_active)
     else:
         tracker.update(observers, targets, z)
     if len(targets):
         radii[targets] = np.concatenate([nb["radii"] for nb in neighbor_infos])
-        active[targets] = np.concatenate([nb.get("active", nb["is_agent"]) for nb in neighbor_infos])
+        active[targets] = is_active
 
 
 class VOConstraintBuilder:
