@@ -447,11 +447,14 @@ class BatchTeamTracker(_CVTrackerBase):
         noise: NoiseSpec,
         accel_psd: float = DEFAULT_ACCEL_PSD,
         max_missed: int = DEFAULT_MAX_MISSED,
+        decouple_axes: bool = True,
     ) -> None:
         super().__init__(dt, noise, accel_psd, max_missed)
         cross = (np.arange(4)[:, None] % 2) != (np.arange(4)[None, :] % 2)
-        #: True when x and y are independent (block-diagonal covariances, two 2-state filters).
-        self.axis_decoupled = bool(np.all(self.Q[cross] == 0) and np.all(self.R[cross] == 0))
+        #: True when x and y are independent (block-diagonal covariances, two 2-state filters);
+        #: ``decouple_axes=False`` keeps one 4-state group (an IMM's mixing couples the axes).
+        independent = bool(np.all(self.Q[cross] == 0) and np.all(self.R[cross] == 0))
+        self.axis_decoupled = bool(decouple_axes) and independent
         # _gidx[g, u] = index in [px, py, vx, vy] of local state u of group g
         self._gidx = np.array([[0, 2], [1, 3]]) if self.axis_decoupled else np.arange(4)[None, :]
         gi = self._gidx

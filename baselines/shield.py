@@ -69,15 +69,11 @@ import numpy as np
 from pettingzoo import ParallelEnv
 from pettingzoo.utils.wrappers import BaseParallelWrapper
 
-from baselines.estimation import (
-    DEFAULT_ACCEL_PSD,
-    BatchTeamTracker,
-    FilterpyTeamTracker,
-    cv_horizon,
-    cv_process_noise,
-)
+from baselines.estimation import DEFAULT_ACCEL_PSD, cv_horizon, cv_process_noise
+from baselines.imm import DEFAULT_QUIET_ACCEL_PSD
 from baselines.mpc_qp import DEFAULT_RHO, DenseTrackingQP, QPData
 from baselines.policy import Policy
+from baselines.tracking import TRACKER_KINDS, make_team_tracker, optional_psd, tracker_settings
 from baselines.vo_constraints import (
     DEFAULT_HEAD_ON_BAND,
     DEFAULT_MAX_NEIGHBORS,
@@ -161,7 +157,9 @@ class VOShield:
         horizon: 1 for the one-step filter, M > 1 for the predictive filter.
         noise: the shield's noise model; default the environment's (a perfect model).
         tracker: ``"batch"`` (default) or ``"filterpy"``; accel_psd, prediction_accel_psd: the
-            Kalman filters' and the horizon prediction's unknown-acceleration densities (m^2/s^3).
+            Kalman filters' and the horizon prediction's unknown-acceleration densities (m^2/s^3);
+            quiet_accel_psd, passive_accel_psd: the IMM's quiet model and the separate filter of
+            inactive neighbours, as in :class:`baselines.vo_mpc.MPCBase`.
         rho: L1 slack weight of the softened problem (per m/s of violation).
         v_max: velocity bound per axis of the predictive plan, m/s.
         control_weight: the predictive filter's tiny input weight (keeps the planned inputs
@@ -190,6 +188,8 @@ class VOShield:
         rho: float = DEFAULT_RHO,
         v_max: float = 10.0,
         control_weight: float = 1e-6,
+        quiet_accel_psd: float | None = DEFAULT_QUIET_ACCEL_PSD,
+        passive_accel_psd: float | None = 0.0,
     ) -> None:
         self._builder_options = dict(delta=delta, mode=mode, kappa_cov=kappa_cov, time_horizon=time_horizon,
                                      safety_margin=safety_margin, position_uncertainty=position_uncertainty,
@@ -202,8 +202,10 @@ class VOShield:
                            ("control_weight", control_weight)):  # fmt: skip
             if not np.isfinite(value) or value <= 0:
                 raise ValueError(f"{key} must be a positive number, got {value!r}")
-        if tracker not in ("batch", "filterpy"):
-            raise ValueError(f"tracker must be 'batch' or 'filterpy', got {tracker!r}")
+        if tracker not in TRACKER_KINDS:
+            raise ValueError(f"tracker must be one of {TRACKER_KINDS}, got {tracker!r}")
+        self.quiet_accel_psd = optional_psd("quiet_accel_psd", quiet_accel_psd)
+        self.passive_accel_psd = optional_psd("passive_accel_psd", passive_accel_psd)
         self.delta, self.mode = float(delta), mode
         self.horizon = int(horizon)
         self.sensing_radius = float(sensing_radius)
@@ -230,6 +232,7 @@ class VOShield:
             "rho": self.rho,
             "v_max": self.v_max,
             "control_weight": self.control_weight,
+            **tracker_settings(self.quiet_accel_psd, self.passive_accel_psd),
         }
 
     # ------------------------------------------------------------------ episode set-up
@@ -243,8 +246,8 @@ class VOShield:
         n_agents, n_entities = env.scenario.n_agents, env.scenario.n_agents + env.scenario.n_obstacles
         self.builder = VOConstraintBuilder(self.noise, self.dt, **self._builder_options)
         self.builder.reset(n_agents, n_entities)
-        tracker_cls = BatchTeamTracker if self.tracker_kind == "batch" else FilterpyTeamTracker
-        self.tracker = tracker_cls(self.dt, self.noise, accel_psd=self.accel_psd)
+        self.tracker = make_team_tracker(self.tracker_kind, self.dt, self.noise, self.accel_psd,
+                                         self.quiet_accel_psd, self.passive_accel_psd)  # fmt: skip
         q_pred = cv_process_noise(self.dt, self.noise, self.prediction_accel_psd)
         self._Fk, self._Qk = cv_horizon(self.dt, q_pred, self.horizon)
         self._radii = np.zeros(n_entities)

@@ -36,16 +36,11 @@ from typing import Any
 
 import numpy as np
 
-from baselines.estimation import (
-    DEFAULT_ACCEL_PSD,
-    ActivitySplitTracker,
-    BatchTeamTracker,
-    FilterpyTeamTracker,
-    cv_horizon,
-    cv_process_noise,
-)
+from baselines.estimation import DEFAULT_ACCEL_PSD, cv_horizon, cv_process_noise
+from baselines.imm import DEFAULT_QUIET_ACCEL_PSD
 from baselines.mpc_qp import CvxpyTrackingQP, DenseTrackingQP, QPData
 from baselines.policy import Policy
+from baselines.tracking import TRACKER_KINDS, make_team_tracker, optional_psd, tracker_settings
 from baselines.vo_constraints import (
     DEFAULT_HEAD_ON_BAND,
     DEFAULT_MAX_NEIGHBORS,
@@ -80,9 +75,12 @@ class MPCBase(Policy):
         accel_psd: the Kalman filters' unknown-acceleration spectral density, m^2/s^3
             (default 25: the env's 5 m/s^2 bound; see :mod:`baselines.estimation`).
         prediction_accel_psd: the same for the open-loop horizon prediction of neighbours.
-        passive_accel_psd: if set, neighbours that do not avoid (finished agents, movers) are
-            tracked by a second filter with this psd (:class:`ActivitySplitTracker`); default
-            off (one filter for all).
+        quiet_accel_psd: if set (default 1), each neighbour is tracked by an IMM of a quiet CV
+            model (this psd) and the manoeuvring one (``accel_psd``), :mod:`baselines.imm`;
+            None: one filter (the paper's estimator).
+        passive_accel_psd: if set (default 0, the exact CV model), neighbours that do not avoid
+            (finished agents, movers) are tracked by a separate filter with this psd
+            (:class:`~baselines.estimation.ActivitySplitTracker`); None: as the others.
         noise: the planner's noise model; default: the environment's (a perfect model).
         rho: L1 slack penalty weight.
         separate_slack_steps: the first this many steps of each neighbour get a slack each, the
@@ -108,19 +106,19 @@ class MPCBase(Policy):
         noise: NoiseSpec | None = None,
         rho: float | None = None,
         separate_slack_steps: int = 8,
-        passive_accel_psd: float | None = None,
+        quiet_accel_psd: float | None = DEFAULT_QUIET_ACCEL_PSD,
+        passive_accel_psd: float | None = 0.0,
     ) -> None:
         super().__init__()
-        if passive_accel_psd is not None and not (np.isfinite(passive_accel_psd) and passive_accel_psd >= 0):
-            raise ValueError(f"passive_accel_psd must be a number >= 0 or None, got {passive_accel_psd!r}")
-        self.passive_accel_psd = None if passive_accel_psd is None else float(passive_accel_psd)
+        self.quiet_accel_psd = optional_psd("quiet_accel_psd", quiet_accel_psd)
+        self.passive_accel_psd = optional_psd("passive_accel_psd", passive_accel_psd)
         if isinstance(separate_slack_steps, bool) or not isinstance(separate_slack_steps, (int, np.integer)) \
                 or separate_slack_steps < 0:  # fmt: skip
             raise ValueError(f"separate_slack_steps must be an integer >= 0, got {separate_slack_steps!r}")
         if solver not in ("dense", "cvxpy"):
             raise ValueError(f"solver must be 'dense' or 'cvxpy', got {solver!r}")
-        if tracker not in ("batch", "filterpy"):
-            raise ValueError(f"tracker must be 'batch' or 'filterpy', got {tracker!r}")
+        if tracker not in TRACKER_KINDS:
+            raise ValueError(f"tracker must be one of {TRACKER_KINDS}, got {tracker!r}")
         for name, value in (("horizon", horizon), ("max_neighbors", max_neighbors)):
             if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
                 raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
@@ -155,7 +153,7 @@ class MPCBase(Policy):
             "noise": None if self.model_noise is None else repr(self.model_noise),
             "rho": self.rho,
             "separate_slack_steps": self.separate_slack_steps,
-            **({} if self.passive_accel_psd is None else {"passive_accel_psd": self.passive_accel_psd}),
+            **tracker_settings(self.quiet_accel_psd, self.passive_accel_psd),
         }
 
     # ------------------------------------------------------------------ episode set-up
@@ -190,11 +188,8 @@ class MPCBase(Policy):
                 per = self.separate_slack_steps + 1
                 self._solver = CvxpyTrackingQP(self.dynamics, slack_layout=(per, per - 1), **options)
             self._solver_key = key
-        tracker_cls = BatchTeamTracker if self.tracker_kind == "batch" else FilterpyTeamTracker
-        self.tracker = tracker_cls(self.dt, self.noise, accel_psd=self.accel_psd)
-        if self.passive_accel_psd is not None:
-            passive = tracker_cls(self.dt, self.noise, accel_psd=self.passive_accel_psd)
-            self.tracker = ActivitySplitTracker(self.tracker, passive)
+        self.tracker = make_team_tracker(self.tracker_kind, self.dt, self.noise, self.accel_psd,
+                                         self.quiet_accel_psd, self.passive_accel_psd)  # fmt: skip
         q_pred = cv_process_noise(self.dt, self.noise, self.prediction_accel_psd)
         self._pred_Fk, self._pred_Qk = cv_horizon(self.dt, q_pred, self.horizon)
         n_entities = env.scenario.n_agents + env.scenario.n_obstacles

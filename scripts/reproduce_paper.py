@@ -17,9 +17,10 @@ Parts (``--only``, comma separated; default all):
   vo-mpc, vo-mpc-paper and orca, ``--episodes`` seeds per cell, beside the paper's numbers.
 * ``timing``: Fig. 7 analogue, wall time of ``--timing-policy`` per agent-step and per team
   step on circle swaps of ``--timing-sizes`` agents, ``--timing-steps`` steps each.
-* ``scenes``: the issue's further scenes (``--scenes``: crossing8, circle24, mixed-radii,
-  fast-swap at 2.4 m/s, movers6) for ``--scene-policies`` (vo-mpc, det-mpc) at ``--scene-noise``
-  (default 0.25, 1, 4), ``--episodes`` seeds per cell, resumable like the table.
+* ``scenes``: the paper's scenarios 1-3 and the issue's further scenes (``--scenes``: paper1,
+  paper2, paper3, crossing8, circle24, mixed-radii, fast-swap at 2.4 m/s, movers6) for
+  ``--scene-policies`` (vo-mpc, det-mpc) at ``--scene-noise`` (default 0.25, 1, 4),
+  ``--episodes`` seeds per cell, resumable like the table.
 * ``calibration``: Monte Carlo check of Lemma 1 (kappa with erfinv, and the authors' erf)
   on a few collision-cone geometries.
 
@@ -77,8 +78,11 @@ TABLE_POLICIES = ("det-mpc", "vo-mpc", "vo-mpc-paper", "orca")
 NOISE_LEVELS = (0.25, 1.0, 4.0)
 TIMING_SIZES = (4, 8, 12, 16, 24, 32, 48)
 DELTAS = (0.05, 0.1, 0.2)
-#: The further scenes of the VO-MPC issue: name -> environment options.
+#: The paper's scenarios 1-3 and the further scenes of the VO-MPC issue: name -> env options.
 SCENES: dict[str, dict[str, Any]] = {
+    "paper1": {"scenario": "paper1"},
+    "paper2": {"scenario": "paper2"},
+    "paper3": {"scenario": "paper3"},
     "crossing8": {"scenario": "crossing", "n_agents": 8},
     "circle24": {"scenario": "circle", "n_agents": 24},
     "mixed-radii": {"scenario": "circle", "n_agents": 8, "radii": [0.1, 0.25, 0.15, 0.2] * 2},
@@ -694,7 +698,7 @@ def section_scenes(cfg: Config, store: CellStore) -> tuple[list[str], list[dict]
     cells = scene_cells(cfg)
     if not cells:
         return [], []
-    lines = ["## Further scenes", ""]
+    lines = ["## Paper scenarios 1-3 and further scenes", ""]
     results: list[dict] = []
     rows_md = []
     for scene, noise, policy, cell in cells:
@@ -723,7 +727,8 @@ def section_scenes(cfg: Config, store: CellStore) -> tuple[list[str], list[dict]
     header = ["scene", "noise", "planner", "episodes", "success [95% CI]", "goal rate [95% CI]",
               "min dist [m]", "mean time to goal [s]", "solve [ms/agent-step]", "fallbacks"]  # fmt: skip
     lines += [
-        "The VO-MPC issue's further scenes, same seeds for every planner. Environment options per "
+        "The paper's scenarios 1-3 and the VO-MPC issue's further scenes, same seeds for every planner. "
+        "Environment options per "
         "scene: " + "; ".join(f"{name} `{json.dumps(SCENES[name])}`" for name in cfg.scenes) + ".",
         "",
         _md_table(header, rows_md),

@@ -49,7 +49,7 @@ def test_report_and_figures(quick_run):
         assert not Path(rel).is_absolute(), rel
         path = out / rel
         assert path.is_file() and path.stat().st_size > 0, rel
-    for needle in ("Table II", "paper success", "Further scenes", "fast-swap", "Fig. 7", "Calibration",
+    for needle in ("Table II", "paper success", "further scenes", "fast-swap", "Fig. 7", "Calibration",
                    "git commit", "UTC", "Command"):  # fmt: skip
         assert needle in text, needle
     assert (out / "summary.json").is_file()
