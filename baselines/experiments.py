@@ -10,7 +10,9 @@ rebuilt from the files alone.
 
 The key is readable and unique: ``<label>_<scenario>_<policy>_noise<s>_<hash>``, where the
 hash covers the policy name, policy options, the policy's resolved settings (defaults
-included, ``Policy.settings()``), environment options and base seed. Changing any option, or a
+included, ``Policy.settings()``), environment options and base seed. A learned policy
+``"ppo:PATH"`` is named by the model file's name and identified by its content hash, so the
+same model gives the same cells in any checkout. Changing any option, or a
 default of the code, therefore makes a new cell instead of mixing results. If a ``.spec.json`` exists
 with a different identity (a hash collision or a hand-edited file) the cell is refused.
 
@@ -75,6 +77,28 @@ def policy_settings(policy: str, options_json: str) -> dict[str, Any]:
     return canonical(EvalSpec(policy, {}, json.loads(options_json)).make_policy().settings())
 
 
+def _model_file(policy: str) -> Path | None:
+    """The model file of a ``"kind:PATH"`` policy name (``ppo:models/x.zip``), else None."""
+    kind, sep, path = policy.partition(":")
+    return Path(path) if sep and kind and Path(path).is_file() else None
+
+
+def _policy_label(policy: str) -> str:
+    """``"ppo:/any/dir/x.zip"`` -> ``"ppo:x.zip"``: cells of a learned policy are identified by
+    the model's name and content hash (``model_sha1``), not by where the checkout lies."""
+    model = _model_file(policy)
+    return policy if model is None else f"{policy.partition(':')[0]}:{model.name}"
+
+
+@functools.lru_cache(maxsize=64)
+def _file_sha1(path: str, mtime_ns: int) -> str:  # mtime_ns: re-hash a file that changed
+    digest = hashlib.sha1()
+    with open(path, "rb") as fh:
+        for chunk in iter(lambda: fh.read(1 << 20), b""):
+            digest.update(chunk)
+    return digest.hexdigest()
+
+
 def _slug(text: str) -> str:
     return re.sub(r"[^A-Za-z0-9.+-]+", "-", text).strip("-") or "x"
 
@@ -102,7 +126,7 @@ class Cell:
         that a changed default makes a new cell rather than mixing old and new results.
         """
         identity = {
-            "policy": self.spec.policy,
+            "policy": _policy_label(self.spec.policy),
             "policy_options": self.spec.policy_options,
             "env_options": self.spec.env_options,
             "seed": int(self.seed),
@@ -111,6 +135,9 @@ class Cell:
         settings = policy_settings(self.spec.policy, options)
         if settings:
             identity["policy_settings"] = settings
+        model = _model_file(self.spec.policy)
+        if model is not None:
+            identity["model_sha1"] = _file_sha1(str(model), model.stat().st_mtime_ns)
         return canonical(identity)
 
     @property
@@ -125,7 +152,7 @@ class Cell:
         scenario = env.get("scenario") or Path(str(env.get("scenario_file", "scenario"))).stem
         if "n_agents" in env:
             scenario = f"{scenario}{env['n_agents']}"
-        parts += [str(scenario), self.spec.policy]
+        parts += [str(scenario), _policy_label(self.spec.policy)]
         if "noise_scale" in env:
             parts.append(f"noise{_noise_text(env['noise_scale'])}")
         return "_".join(_slug(p) for p in parts) + f"_{self.digest}"

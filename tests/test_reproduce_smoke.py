@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import re
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -157,3 +158,21 @@ def test_repair_jsonl(tmp_path):
     assert repair_jsonl(path)
     assert path.read_text(encoding="utf-8") == '{"episode": 0}\n'
     assert not repair_jsonl(path)
+
+
+def test_learned_policy_cells_are_named_by_model_content_not_location(tmp_path):
+    """The same model file in two checkouts gives the same cell; a retrained one a new cell."""
+    model = Path(__file__).resolve().parents[1] / "models" / "ppo_circle6.zip"
+    a, b = tmp_path / "a", tmp_path / "b"
+    a.mkdir(), b.mkdir()
+    shutil.copy(model, a / model.name)
+    shutil.copy(model, b / model.name)
+    env = {"scenario": "circle", "n_agents": 6, "noise_scale": 1.0}
+    cell_a = Cell(EvalSpec(f"ppo:{a / model.name}", env), 1, label="cmp")
+    cell_b = Cell(EvalSpec(f"ppo:{b / model.name}", env), 1, label="cmp")
+    assert cell_a.key == cell_b.key
+    assert str(tmp_path) not in cell_a.key and "ppo-circle6.zip" in cell_a.key.replace("_", "-")
+    assert cell_a.identity()["policy"] == "ppo:ppo_circle6.zip"
+    with open(b / model.name, "ab") as fh:  # a different model under the same name
+        fh.write(b"\0")
+    assert Cell(EvalSpec(f"ppo:{b / model.name}", env), 1, label="cmp").key != cell_a.key
