@@ -630,8 +630,14 @@ class DenseTrackingQP(_TrackingQPBase):
                 return None, np.zeros(0), status, iters
             a_s, lo_s, hi_s = self._soft_system(c, a, lo, hi)
             f_s = np.concatenate([np.full(nl, self.rho), ft])
+            # start from zero slacks (their bounds, mostly active at the optimum, start in the
+            # working set) and the warm-start inputs: half the active-set iterations of a cold
+            # start, same solution (circle100 soft phase: 144 -> 72 iterations)
+            zs0 = np.zeros(nl + self.n_u)
+            if z0 is not None:
+                zs0[nl:] = z0
             z, status, _lam, it = self._daqp(
-                self._h_soft, f_s, a_s, hi_s, lo_s, None, self.soft_solver_options
+                self._h_soft, f_s, a_s, hi_s, lo_s, zs0, self.soft_solver_options
             )
             iters += it or 0
         else:
