@@ -70,7 +70,6 @@ from pettingzoo import ParallelEnv
 from pettingzoo.utils.wrappers import BaseParallelWrapper
 
 from baselines.estimation import DEFAULT_ACCEL_PSD, cv_horizon, cv_process_noise
-from baselines.imm import DEFAULT_QUIET_ACCEL_PSD
 from baselines.mpc_qp import DEFAULT_RHO, DenseTrackingQP, QPData
 from baselines.policy import Policy
 from baselines.tracking import TRACKER_KINDS, make_team_tracker, optional_psd, tracker_settings
@@ -159,7 +158,10 @@ class VOShield:
         tracker: ``"batch"`` (default) or ``"filterpy"``; accel_psd, prediction_accel_psd: the
             Kalman filters' and the horizon prediction's unknown-acceleration densities (m^2/s^3);
             quiet_accel_psd, passive_accel_psd: the IMM's quiet model and the separate filter of
-            inactive neighbours, as in :class:`baselines.vo_mpc.MPCBase`.
+            inactive neighbours, as in :class:`baselines.vo_mpc.MPCBase`. The IMM is off by
+            default here: the shield guards arbitrary policies, and an IMM that trusts its quiet
+            model lags behind a learned policy's bang-bang swerves (ppo+shield on circle6, noise
+            1, 30 seeds: 16 collisions with the IMM, 7 without; goal+shield 0 either way).
         rho: L1 slack weight of the softened problem (per m/s of violation).
         v_max: velocity bound per axis of the predictive plan, m/s.
         control_weight: the predictive filter's tiny input weight (keeps the planned inputs
@@ -188,7 +190,7 @@ class VOShield:
         rho: float = DEFAULT_RHO,
         v_max: float = 10.0,
         control_weight: float = 1e-6,
-        quiet_accel_psd: float | None = DEFAULT_QUIET_ACCEL_PSD,
+        quiet_accel_psd: float | None = None,
         passive_accel_psd: float | None = 0.0,
     ) -> None:
         self._builder_options = dict(delta=delta, mode=mode, kappa_cov=kappa_cov, time_horizon=time_horizon,

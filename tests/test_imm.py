@@ -140,14 +140,14 @@ def test_factory_builds_what_the_settings_ask_for():
     assert tracker_settings(1.0, 0.0) == expected
 
 
-def test_planners_track_with_imm_by_default_and_the_paper_variant_with_one_filter():
+def test_planners_track_with_imm_by_default_the_shield_and_the_paper_variant_with_one_filter():
     import vo_env
     from baselines.registry import make_policy
 
     env = vo_env.parallel_env(scenario="paper4")
     env.reset(seed=0)
     for name, active_cls in (("vo-mpc", IMMTeamTracker), ("det-mpc", IMMTeamTracker),
-                             ("goal+shield", IMMTeamTracker)):  # fmt: skip
+                             ("goal+shield", BatchTeamTracker)):  # fmt: skip
         pol = make_policy(name)
         pol.reset(env, seed=0)
         tracker = getattr(pol, "tracker", None) or pol.shield.tracker
