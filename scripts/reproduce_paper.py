@@ -86,7 +86,10 @@ SCENES: dict[str, dict[str, Any]] = {
     "crossing8": {"scenario": "crossing", "n_agents": 8},
     "circle24": {"scenario": "circle", "n_agents": 24},
     "mixed-radii": {"scenario": "circle", "n_agents": 8, "radii": [0.1, 0.25, 0.15, 0.2] * 2},
-    "fast-swap": {"scenario": "circle", "n_agents": 2, "speed": 2.4, "circle_radius": 3.0},
+    # 2.4 m/s over 6 m is a 2.5 s reference; the default limit (1.5 x reference = 3.75 s) leaves
+    # 1.25 s for the swerve and the stop, so the agent that gives way arrives after the end
+    # (4.2-4.5 s seen). 150 steps = 7.5 s = reference + 5 s, the slack every 10 s paper scenario has.
+    "fast-swap": {"scenario": "circle", "n_agents": 2, "speed": 2.4, "circle_radius": 3.0, "max_steps": 150},
     "movers6": {"scenario": "movers", "n_agents": 6},
 }
 SCENE_POLICIES = ("vo-mpc", "det-mpc")
