@@ -37,7 +37,6 @@ from typing import Any
 import numpy as np
 
 from baselines.estimation import DEFAULT_ACCEL_PSD, cv_horizon, cv_process_noise
-from baselines.imm import DEFAULT_QUIET_ACCEL_PSD
 from baselines.mpc_qp import CvxpyTrackingQP, DenseTrackingQP, QPData
 from baselines.policy import Policy
 from baselines.tracking import TRACKER_KINDS, make_team_tracker, optional_psd, tracker_settings
@@ -75,9 +74,13 @@ class MPCBase(Policy):
         accel_psd: the Kalman filters' unknown-acceleration spectral density, m^2/s^3
             (default 25: the env's 5 m/s^2 bound; see :mod:`baselines.estimation`).
         prediction_accel_psd: the same for the open-loop horizon prediction of neighbours.
-        quiet_accel_psd: if set (default 1), each neighbour is tracked by an IMM of a quiet CV
+        quiet_accel_psd: if set (e.g. 1), each neighbour is tracked by an IMM of a quiet CV
             model (this psd) and the manoeuvring one (``accel_psd``), :mod:`baselines.imm`;
-            None: one filter (the paper's estimator).
+            None (default): one manoeuvring filter. Measured trade-off (README): the IMM gets
+            every agent home where hovering neighbours block goals (crossing8, noise 4: goal
+            rate 1.00), but it trusts its quiet model in dense crowds where manoeuvres hide in
+            the measurement noise (circle24: 2 / 3 / 15 collisions in 100 at noise 0.25 / 1 / 4,
+            against 0 / 0 / 7 with one filter).
         passive_accel_psd: if set (default 0, the exact CV model), neighbours that do not avoid
             (finished agents, movers) are tracked by a separate filter with this psd
             (:class:`~baselines.estimation.ActivitySplitTracker`); None: as the others.
@@ -106,7 +109,7 @@ class MPCBase(Policy):
         noise: NoiseSpec | None = None,
         rho: float | None = None,
         separate_slack_steps: int = 8,
-        quiet_accel_psd: float | None = DEFAULT_QUIET_ACCEL_PSD,
+        quiet_accel_psd: float | None = None,
         passive_accel_psd: float | None = 0.0,
     ) -> None:
         super().__init__()

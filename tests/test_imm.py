@@ -140,13 +140,13 @@ def test_factory_builds_what_the_settings_ask_for():
     assert tracker_settings(1.0, 0.0) == expected
 
 
-def test_planners_track_with_imm_by_default_the_shield_and_the_paper_variant_with_one_filter():
+def test_planners_default_to_one_filter_plus_passive_tracks_and_the_imm_is_an_option():
     import vo_env
     from baselines.registry import make_policy
 
     env = vo_env.parallel_env(scenario="paper4")
     env.reset(seed=0)
-    for name, active_cls in (("vo-mpc", IMMTeamTracker), ("det-mpc", IMMTeamTracker),
+    for name, active_cls in (("vo-mpc", BatchTeamTracker), ("det-mpc", BatchTeamTracker),
                              ("goal+shield", BatchTeamTracker)):  # fmt: skip
         pol = make_policy(name)
         pol.reset(env, seed=0)
@@ -155,7 +155,10 @@ def test_planners_track_with_imm_by_default_the_shield_and_the_paper_variant_wit
     paper = make_policy("vo-mpc-paper")
     paper.reset(env, seed=0)
     assert type(paper.tracker) is BatchTeamTracker
-    assert "quiet_accel_psd" not in paper.settings()
-    assert make_policy("vo-mpc").settings()["quiet_accel_psd"] == 1.0
+    assert "quiet_accel_psd" not in paper.settings() and "passive_accel_psd" not in paper.settings()
+    assert make_policy("vo-mpc").settings()["passive_accel_psd"] == 0.0
+    imm = make_policy("vo-mpc", quiet_accel_psd=1.0)
+    imm.reset(env, seed=0)
+    assert isinstance(imm.tracker.active, IMMTeamTracker) and imm.settings()["quiet_accel_psd"] == 1.0
     with pytest.raises(ValueError, match="passive_accel_psd"):
         make_policy("vo-mpc", passive_accel_psd=-1.0)
