@@ -908,8 +908,9 @@ def _metrics(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
 def sweep_benchmark(args: argparse.Namespace) -> BenchResult:
     """Wall time (s) and episodes per second of one ``evaluate`` call per backend, same episodes.
 
-    The wall time includes starting the workers (process pool, Ray cluster). The per-episode
-    metrics of every backend are compared with the serial run's (timing keys left out).
+    The wall time includes starting the workers (process pool, Ray cluster); a last Ray row
+    runs on a cluster started beforehand, as a long sweep amortises it. The per-episode metrics
+    of every backend are compared with the serial run's (timing keys left out).
     """
     from baselines.evaluation import EvalSpec, evaluate
 
@@ -926,14 +927,27 @@ def sweep_benchmark(args: argparse.Namespace) -> BenchResult:
     if ray_status == "run":
         modes.append((f"Ray, {args.workers} workers", args.workers, "ray"))
 
+    if ray_status == "run":  # the same again on a cluster started beforehand (start-up amortised)
+        modes.append((f"Ray, {args.workers} workers, warm cluster", args.workers, "ray-warm"))
+
     rows: list[dict[str, Any]] = []
     serial_metrics = None
     for label, workers, backend in modes:
+        warm = backend == "ray-warm"
+        if warm:
+            import ray
+
+            t_init = time.perf_counter()
+            ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False)
+            label = f"{label} (ray.init {time.perf_counter() - t_init:.1f} s, not counted)"
         t0 = time.perf_counter()
-        result = evaluate(
-            spec, args.episodes, seed=args.seed, workers=workers, backend=backend, progress=False
-        )
-        seconds = time.perf_counter() - t0
+        try:
+            result = evaluate(spec, args.episodes, seed=args.seed, workers=workers,
+                              backend="ray" if warm else backend, progress=False)  # fmt: skip
+            seconds = time.perf_counter() - t0
+        finally:
+            if warm:
+                ray.shutdown()
         metrics = _metrics(result)
         serial_metrics = metrics if serial_metrics is None else serial_metrics
         rows.append(

@@ -161,6 +161,9 @@ def test_sweep_benchmark_json(sweep_result):
     if importlib.util.find_spec("ray") is None:
         assert sweep_result["config"]["ray"] == "ray not installed"
         assert "ray not installed" in sweep_result["table"]
+    else:  # a cold and a warm Ray cluster, both giving the serial run's episodes (checked above)
+        assert [r["backend"] for r in rows] == ["local", "local", "ray", "ray-warm"]
+        assert "warm cluster" in sweep_result["table"]
     assert_met_or_not(sweep_result)
 
 
