@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from test_estimation import assert_same_tracks  # tests/ is on sys.path (pytest's rootdir import)
 
 from baselines.estimation import ActivitySplitTracker, BatchTeamTracker, FilterpyTeamTracker
 from baselines.imm import FilterpyIMMTeamTracker, IMMTeamTracker, switch_matrix
@@ -32,12 +33,7 @@ def _run_pair(trackers, seed: int, steps: int, miss_prob: float, scale: float) -
 
 
 def _assert_same(a, b, tol=1e-9) -> None:
-    oa, ta, ma, ca = a.all_estimates()
-    ob, tb, mb, cb = b.all_estimates()
-    np.testing.assert_array_equal(oa, ob)
-    np.testing.assert_array_equal(ta, tb)
-    np.testing.assert_allclose(ma, mb, rtol=0, atol=tol)
-    np.testing.assert_allclose(ca, cb, rtol=0, atol=tol)
+    assert_same_tracks(a, b, tol)
     np.testing.assert_allclose(a.mode_probabilities()[2], b.mode_probabilities()[2], rtol=0, atol=tol)
 
 
