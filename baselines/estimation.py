@@ -625,11 +625,11 @@ class ActivitySplitTracker:
         self.update_split(observers, targets, z, np.ones(len(np.asarray(observers)), dtype=bool))
 
     def all_estimates(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        oa, ta, ma, ca = self.active.all_estimates()
+        active = self.active.all_estimates()
         op, tp, mp_, cp_ = self.passive.all_estimates()
-        width = int(max(ta.max(initial=-1), tp.max(initial=-1))) + 1
-        dup = np.isin(oa * width + ta, op * width + tp)
-        keep = ~dup
+        if not len(op):  # nobody inactive yet (most steps): the active tracks as they are
+            return active
+        oa, ta, ma, ca = active
+        keep = ~np.isin(_pair_keys(oa, ta), _pair_keys(op, tp))
         return (np.concatenate([oa[keep], op]), np.concatenate([ta[keep], tp]),
                 np.concatenate([ma[keep], mp_]), np.concatenate([ca[keep], cp_]))  # fmt: skip
-

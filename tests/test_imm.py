@@ -56,7 +56,7 @@ def test_imm_with_three_models_and_biased_prior_matches_reference():
     assert fast.mode_probabilities()[2].shape[1] == 3
 
 
-def test_quiet_target_trusts_quiet_model_and_manoeuvre_switches_fast():
+def test_quiet_target_trusts_quiet_model_and_manoeuvre_switches_within_10_steps():
     """A cruising target: the quiet model wins and the velocity error bar shrinks well below the
     manoeuvring filter's; a 5 m/s^2 brake: the manoeuvring model takes over within 10 steps."""
     noise = NoiseSpec(scale=4.0)
