@@ -4,10 +4,16 @@ Problem (DESIGN.md section 4), for one agent with linear dynamics ``x[k+1] = A x
 from a given nominal ``x0`` (no noise), horizon ``N``::
 
     min   sum_{k=1..N} (x_k - xref_k)' Q (x_k - xref_k) + sum_{k=0..N-1} u_k' R u_k + rho sum_l s_l
-    s.t.  |v_k| <= v_max per axis (k = 1..N, v = x[2:4], m/s)
+    s.t.  |v_k| <= vbar_k per axis (k = 1..N, v = x[2:4], m/s; vbar_k = v_max, or a cap, below)
           |u_k| <= u_max per axis (k = 0..N-1, m/s^2)
           g_c . x_{k_c} >= h_c - s_{l_c}    for every used constraint row c
           s >= 0
+
+Optional speed cap (``QPData.v_cap``, m/s per axis): ``vbar_k = min(v_max, max(v_cap, |v0| -
+0.9 k du))`` per axis and sign, where ``v0`` is the current velocity (the zero-input prediction)
+and ``du = u_max dt`` the largest velocity change per step.
+Where the current velocity already exceeds the cap, the bound is relaxed to what braking at 90%
+of the input bound reaches by step ``k``, so a cap never makes the problem infeasible by itself.
 
 A row ``c`` has a normal ``g_c`` on the full state (VO-MPC: ``[0, 0, n]`` on the velocity, in
 m/s; deterministic MPC: ``[a, 0, 0]`` on the position, in m), a right-hand side ``h_c``, a step
@@ -87,6 +93,10 @@ DEFAULT_RHO = 1e5
 DEFAULT_MAX_SLACKS = 8
 DEFAULT_V_MAX = 10.0
 DEFAULT_U_MAX = 5.0
+#: A speed cap below the current speed is relaxed to braking at this share of the input bound.
+#: circle24 at noise 4 (VO-MPC, 7 seeds that collided without a cap): 2 collide with 0.9, 3 with
+#: 0.5 (and a 0.5 m/s floor on the cap).
+_CAP_BRAKING = 0.9
 
 #: DAQP exit flags (daqp ``types.h``) mapped to the status strings of :class:`QPSolution`.
 DAQP_EXIT_STATUS: dict[int, str] = {
@@ -128,6 +138,8 @@ class QPData:
         n_rows: number of rows in use (the first ``n_rows``), at most the solver's ``max_rows``.
         u_warm: optional (N, nu) warm start (previous plan shifted), m/s^2. It may change the
             solve time, never the solution.
+        v_cap: optional speed cap per axis, m/s (>= 0), tighter than the solver's ``v_max``; see
+            the module docstring. None: ``v_max``.
     """
 
     x0: np.ndarray
@@ -138,6 +150,7 @@ class QPData:
     slack: np.ndarray
     n_rows: int
     u_warm: np.ndarray | None = None
+    v_cap: float | None = None
 
 
 @dataclass
@@ -195,6 +208,7 @@ class _Checked:
     step: np.ndarray  # (m,) int64 in 1..N
     slack: np.ndarray  # (m,) int64 in 0..L-1
     u_warm: np.ndarray | None  # (N, nu)
+    v_cap: float | None  # m/s per axis
 
 
 def _weight(value: Any, dim: int, name: str, *, definite: bool) -> np.ndarray:
@@ -330,6 +344,8 @@ class _TrackingQPBase:
             raise ValueError(f"velocity_index {velocity_index!r} is not a set of state indices")
         self.velocity_index = vi
         self.Phi, self.Gam = _prediction(a, b, self.horizon)
+        # largest change of each bounded velocity component in one step (u_max dt), m/s
+        self._dv_step = self.u_max * np.abs(b[list(vi)]).sum(axis=1)
 
     # ------------------------------------------------------------------ validation
     def _check(self, data: QPData) -> _Checked:
@@ -380,9 +396,35 @@ class _TrackingQPBase:
                 raise ValueError(f"u_warm must have shape ({n}, {self.nu}), got {u_warm.shape}")
             if not np.isfinite(u_warm).all():
                 raise ValueError("u_warm must be finite")
-        return _Checked(x0, xref, g, h, step, slack, u_warm)
+        v_cap = data.v_cap
+        if v_cap is not None:
+            if isinstance(v_cap, bool) or not isinstance(v_cap, numbers.Real):
+                raise ValueError(f"v_cap must be a number of m/s (>= 0) or None, got {v_cap!r}")
+            v_cap = float(v_cap)
+            if not (np.isfinite(v_cap) and v_cap >= 0.0):
+                raise ValueError(f"v_cap must be a finite number >= 0 m/s, got {v_cap!r}")
+        return _Checked(x0, xref, g, h, step, slack, u_warm, v_cap)
 
     # ------------------------------------------------------------------ helpers
+    def _velocity_bounds(self, c: _Checked) -> tuple[np.ndarray, np.ndarray]:
+        """(N, nv) lower and upper bounds of the bounded velocity components at steps 1..N."""
+        n, nv = self.horizon, len(self.velocity_index)
+        if c.v_cap is None or c.v_cap >= self.v_max:
+            hi = np.full((n, nv), self.v_max)
+            return -hi, hi
+        v_free = (self.Phi @ c.x0)[:, list(self.velocity_index)].reshape(1, -1)  # inputs zero
+        lo, hi = self._capped_bounds(np.array([[c.v_cap]]), v_free)
+        return lo.reshape(n, nv), hi.reshape(n, nv)
+
+    def _capped_bounds(self, cap: np.ndarray, v0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Bounds (na, N nv) under caps ``cap`` (na, 1), given the zero-input velocities ``v0``
+        (na, N nv, step-major): a cap below ``|v0|`` is relaxed to braking at 90% of ``u_max``."""
+        n = self.horizon
+        brake = _CAP_BRAKING * (np.arange(1, n + 1)[:, None] * self._dv_step).reshape(-1)  # (N nv,)
+        hi = np.minimum(self.v_max, np.maximum(cap, v0 - brake))
+        lo = -np.minimum(self.v_max, np.maximum(cap, -v0 - brake))
+        return lo, hi
+
     def _rollout(self, x0: np.ndarray, u: np.ndarray) -> np.ndarray:
         """Nominal states (N+1, nx) from ``x0`` under inputs ``u`` (N, nu)."""
         x = np.empty((self.horizon + 1, self.nx))
@@ -524,6 +566,12 @@ class DenseTrackingQP(_TrackingQPBase):
         lo_fix[:, :nu_n], hi_fix[:, :nu_n] = -self.u_max, self.u_max
         np.subtract(-self.v_max, vfree, out=lo_fix[:, nu_n:])
         np.subtract(self.v_max, vfree, out=hi_fix[:, nu_n:])
+        capped = [i for i, c in enumerate(checked) if c.v_cap is not None and c.v_cap < self.v_max]
+        if capped:  # per-instance speed caps, all at once
+            cap = np.array([checked[i].v_cap for i in capped])[:, None]
+            lo_v, hi_v = self._capped_bounds(cap, vfree[capped])
+            lo_fix[capped, nu_n:] = lo_v - vfree[capped]
+            hi_fix[capped, nu_n:] = hi_v - vfree[capped]
         m_each = [c.h.shape[0] for c in checked]
         offsets = np.zeros(na + 1, dtype=np.int64)
         np.cumsum(m_each, out=offsets[1:])
@@ -771,11 +819,14 @@ class CvxpyTrackingQP(_TrackingQPBase):
         r_half = v * np.sqrt(w)
         cost = cp.sum_squares((x[1:] - self.xref_par) @ q_half) + cp.sum_squares(u @ r_half)
         vi = list(self.velocity_index)
+        # velocity bounds are Parameters: +-v_max, or a per-instance speed cap (QPData.v_cap)
+        self.v_hi_par = cp.Parameter((n, len(vi)), name="v_hi", value=np.full((n, len(vi)), self.v_max))
+        self.v_lo_par = cp.Parameter((n, len(vi)), name="v_lo", value=np.full((n, len(vi)), -self.v_max))
         cons = [
             x[0] == self.x0_par,
             x[1:] == x[:-1] @ self.A.T + u @ self.B.T,
-            x[1:, vi] <= self.v_max,
-            x[1:, vi] >= -self.v_max,
+            x[1:, vi] <= self.v_hi_par,
+            x[1:, vi] >= self.v_lo_par,
             u <= self.u_max,
             u >= -self.u_max,
         ]
@@ -836,6 +887,7 @@ class CvxpyTrackingQP(_TrackingQPBase):
         slot = self._slots(c)
         self.x0_par.value = c.x0
         self.xref_par.value = c.xref
+        self.v_lo_par.value, self.v_hi_par.value = self._velocity_bounds(c)
         if self.n_slots and self.max_slacks:
             g = np.zeros((self.n_slots, self.nx))
             h = np.full(self.n_slots, -1.0)

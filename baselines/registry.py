@@ -30,8 +30,8 @@ def _vo_mpc(**kw):
 
 
 #: The paper's Problem 2 as published (only erf -> erfinv corrected): both half-planes, the
-#: host-only kappa, the untruncated cone, full responsibility, no radius inflation, one Kalman
-#: filter per neighbour.
+#: host-only kappa, the untruncated cone, full responsibility, no radius inflation, no speed cap,
+#: one Kalman filter per neighbour.
 PAPER_LITERAL = {
     "mode": "paper",
     "kappa_cov": "paper",
@@ -39,6 +39,7 @@ PAPER_LITERAL = {
     "safety_margin": 0.0,
     "position_uncertainty": False,
     "responsibility": 1.0,
+    "braking_share": 0.0,
     "quiet_accel_psd": None,  # one CV Kalman filter per neighbour, as in the paper
     "passive_accel_psd": None,
 }

@@ -33,6 +33,11 @@ DEFAULT_RESPONSIBILITY = 0.5
 DEFAULT_SENSING_RADIUS = 2.0  # m
 DEFAULT_MAX_NEIGHBORS = 8
 DEFAULT_HEAD_ON_BAND = 1.0  # fraction of r_i + r_j
+#: The speed-and-separation cap never goes below this, m/s per axis (default none: circle24 at
+#: noise 4, 7 seeds that collided without a cap: 2 collide with no floor, 3 with 0.5 m/s).
+CAP_FLOOR = 0.0
+#: A neighbour is "ahead" when its centre lies within 60 degrees of the host's velocity.
+AHEAD_COS = 0.5
 
 
 @dataclass
@@ -114,6 +119,42 @@ def gather_neighbors(
         radii=np.where(valid, radii[safe], 0.0),
         active=valid & active[safe],
     )
+
+
+def separation_speed_cap(
+    host_pos: np.ndarray,
+    host_vel: np.ndarray,
+    radius: np.ndarray,
+    nb: NeighborSet,
+    braking: float,
+    floor: float = CAP_FLOOR,
+    ahead_cos: float = AHEAD_COS,
+) -> np.ndarray:
+    """Speed-and-separation cap of each host, m/s per axis: ``max(floor, sqrt(2 braking g))``.
+
+    ``g`` is the estimated surface gap (m) to the nearest neighbour *ahead*: its estimated
+    centre lies within ``arccos(ahead_cos)`` (default 60 degrees) of the host's velocity. At that
+    speed the host can stop, braking at ``braking`` m/s^2, before reaching where the neighbour is
+    now (the speed-and-separation rule of collaborative robots, ISO/TS 15066). A host with no
+    neighbour ahead, or standing still, gets ``inf``; so a host stopped by the cap next to a
+    neighbour is free again to move away.
+
+    Args:
+        host_pos, host_vel: (A, 2) measured positions (m) and velocities (m/s).
+        radius: (A,) host radii, m. nb: the hosts' neighbour set. braking: m/s^2 (> 0).
+        floor: smallest cap, m/s (default 0).
+
+    Returns:
+        (A,) caps in m/s (``inf`` where nothing is ahead).
+    """
+    offset = nb.mean[:, :, 0, :2] - host_pos[:, None, :]  # (A, K, 2)
+    dist = np.linalg.norm(offset, axis=-1)
+    speed = np.linalg.norm(host_vel, axis=-1)
+    along = np.einsum("akd,ad->ak", offset, host_vel)
+    ahead = nb.valid & (along > ahead_cos * dist * speed[:, None]) & (speed[:, None] > 0.0)
+    gap = np.maximum(dist - radius[:, None] - nb.radii, 0.0)
+    nearest = np.where(ahead, gap, np.inf).min(axis=1, initial=np.inf)
+    return np.maximum(floor, np.sqrt(2.0 * braking * nearest))
 
 
 def feed_tracker(

@@ -50,6 +50,7 @@ from baselines.vo_constraints import (
     VOConstraintBuilder,
     feed_tracker,
     gather_neighbors,
+    separation_speed_cap,
 )
 from vo_env.noise import NoiseSpec
 
@@ -57,6 +58,10 @@ from vo_env.noise import NoiseSpec
 #: weight clip(0.3 / g, 1, 20), so the L1 penalty gives up far neighbours' constraints first.
 #: paper4, noise 4, seeds 0-199: 3 collisions (all grazes >= 0.192 m) against 6 with 0 (README).
 DEFAULT_SLACK_URGENCY = 0.3  # m
+#: Speed-and-separation cap: braking at this share of the input bound must stop short of the
+#: nearest neighbour ahead. circle24: the VO-MPC's collisions were agents sprinting (to 1.9 m/s,
+#: behind schedule) into a crowd whose rows then could not all be met (README).
+DEFAULT_BRAKING_SHARE = 0.5
 
 
 class MPCBase(Policy):
@@ -219,6 +224,7 @@ class MPCBase(Policy):
                               self._active)  # fmt: skip
         self._row_weights = None  # (A, K) set by _rows when it scales the rows
         G, h, valid = self._rows(hosts, host, radius, nb)  # (A, K, N, S, 4), (A, K, N, S), (A, K)
+        caps = self._speed_caps(x0, radius, nb)  # (A,) m/s per axis, or None
         S = G.shape[3]
         step = np.broadcast_to(np.arange(1, N + 1)[None, :, None], (self.max_neighbors, N, S))
         per = self.separate_slack_steps + 1  # slacks per neighbour slot
@@ -227,8 +233,9 @@ class MPCBase(Policy):
         batch = []
         for row, i in enumerate(hosts.tolist()):
             m = valid[row]
+            cap = None if caps is None or not np.isfinite(caps[row]) else float(caps[row])
             batch.append(self._pack(x0[row], xref[row], G[row, m].reshape(-1, 4), h[row, m].reshape(-1),
-                                    step[m].reshape(-1), slack[m].reshape(-1), i))  # fmt: skip
+                                    step[m].reshape(-1), slack[m].reshape(-1), i, cap))  # fmt: skip
         solutions = self._solver.solve_batch(batch)
 
         actions, info = {}, {}
@@ -282,6 +289,10 @@ class MPCBase(Policy):
         """Constraint rows ``G . x_k >= h``: (A, K, N, S, 4), (A, K, N, S) and the slot mask."""
         raise NotImplementedError
 
+    def _speed_caps(self, x0: np.ndarray, radius: np.ndarray, nb) -> np.ndarray | None:
+        """(A,) per-axis speed caps of the plans (m/s, ``inf``: none), or None for no caps."""
+        return None
+
     def _max_slack(self, slack: np.ndarray, row: int, per_slot: int) -> float:
         """Largest constraint violation of the solution in m/s (row weights undone)."""
         if not slack.size:
@@ -297,10 +308,11 @@ class MPCBase(Policy):
             return u_prev[1]
         return -x0[2:] / self.dt
 
-    def _pack(self, x0, xref, G, h, step, slack, i) -> QPData:
+    def _pack(self, x0, xref, G, h, step, slack, i, v_cap=None) -> QPData:
         u_prev = self.inputs.get(i)
         warm = None if u_prev is None else np.vstack([u_prev[1:], u_prev[-1:]])
-        return QPData(x0=x0, xref=xref, G=G, h=h, step=step, slack=slack, n_rows=len(h), u_warm=warm)
+        return QPData(x0=x0, xref=xref, G=G, h=h, step=step, slack=slack, n_rows=len(h), u_warm=warm,
+                      v_cap=v_cap)  # fmt: skip
 
 
 class VOMPC(MPCBase):
@@ -321,6 +333,13 @@ class VOMPC(MPCBase):
             weighted by clip(slack_urgency / gap, 1, 20) (gap: estimated surface distance), so
             the violation goes to the least urgent neighbours (default 0.3; 0: equal weights).
         position_delta: risk level of the position inflation (default: ``delta``).
+        braking_share: speed-and-separation cap (default 0.5; 0 disables): while a neighbour is
+            ahead (within 60 degrees of the heading) at an estimated surface gap g, each axis of
+            the planned velocity is capped at ``sqrt(2 braking_share a_max g)``, the speed from
+            which braking at that share of the input bound stops short of where the neighbour
+            is (:func:`~baselines.vo_constraints.separation_speed_cap`). The cap is a hard bound
+            (never softened, relaxed only to what braking reaches), so an agent cannot sprint
+            into a crowd whose VO rows it can no longer all meet (circle24, README).
         The defaults were chosen by measurement on the paper's scenario 4 (README).
         **kwargs: see :class:`MPCBase`.
     """
@@ -339,11 +358,15 @@ class VOMPC(MPCBase):
         head_on_band: float = DEFAULT_HEAD_ON_BAND,
         slack_urgency: float = DEFAULT_SLACK_URGENCY,
         position_delta: float | None = None,
+        braking_share: float = DEFAULT_BRAKING_SHARE,
         **kwargs: Any,
     ) -> None:
         if not np.isfinite(slack_urgency) or slack_urgency < 0:
             raise ValueError(f"slack_urgency must be a number >= 0 m, got {slack_urgency!r}")
+        if isinstance(braking_share, bool) or not (np.isfinite(braking_share) and 0 <= braking_share <= 1):
+            raise ValueError(f"braking_share must be a number in [0, 1], got {braking_share!r}")
         self.slack_urgency = float(slack_urgency)
+        self.braking_share = float(braking_share)
         self._builder_options = dict(delta=delta, mode=mode, kappa_cov=kappa_cov, time_horizon=time_horizon,
                                      safety_margin=safety_margin, position_uncertainty=position_uncertainty,
                                      responsibility=responsibility, head_on_band=head_on_band,
@@ -357,13 +380,22 @@ class VOMPC(MPCBase):
             self.name = "vo-mpc-paper"
 
     def settings(self) -> dict[str, Any]:
-        return {**super().settings(), **self._builder_options, "slack_urgency": self.slack_urgency}
+        out = {**super().settings(), **self._builder_options, "slack_urgency": self.slack_urgency}
+        if self.braking_share:  # the key only when on, so cells of runs without the cap keep theirs
+            out["braking_share"] = self.braking_share
+        return out
 
     def reset(self, env, seed=None) -> None:
         super().reset(env, seed)
         self.builder = VOConstraintBuilder(self.noise, self.dt, **self._builder_options)
         n_entities = env.scenario.n_agents + env.scenario.n_obstacles
         self.builder.reset(env.scenario.n_agents, n_entities)
+
+    def _speed_caps(self, x0, radius, nb):
+        if not self.braking_share:
+            return None
+        braking = self.braking_share * self.accel_limit
+        return separation_speed_cap(x0[:, :2], x0[:, 2:], radius, nb, braking)
 
     def _rows(self, hosts, host, radius, nb):
         normals, rhs = self.builder.rows(hosts, host, radius, nb)

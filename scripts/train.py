@@ -84,6 +84,9 @@ class Args:
     # --- environment
     scenario: str = opt("circle", "training scenario (a vo_env scenario name)")
     n_agents: int = opt(6, "number of agents of generated scenarios; 0 = the scenario's own (paper*)")
+    scenes: tuple[str, ...] = opt((), "train on several scenes instead: NAME or NAME:N_AGENTS entries (e.g. "
+                                  "circle:6 crossing:8 movers:6), dealt round-robin to the --n-envs training "
+                                  "envs and all evaluated; overrides --scenario and --n-agents")  # fmt: skip
     noise_scale: float = opt(1.0, "process/measurement noise scale s (s * W)")
     n_envs: int = opt(4, "parallel training envs; SB3 sees n_envs * n_agents vector slots")
     on_collision: str = opt("terminate", "training env's collision handling (evaluation always uses "
@@ -129,9 +132,18 @@ class Args:
                 raise ValueError(f"--{key.replace('_', '-')} must be >= 1")
         if self.n_agents < 0 or self.eval_episodes < 0 or self.eval_every < 0 or self.checkpoint_every < 0:
             raise ValueError("--n-agents, --eval-episodes, --eval-every and --checkpoint-every must be >= 0")
+        self.scenes = tuple(str(entry) for entry in self.scenes)
+        for entry in self.scenes:
+            parse_scene(entry)  # ValueError naming the entry
+        if self.scenes and self.n_envs < len(self.scenes):
+            raise ValueError(f"--n-envs ({self.n_envs}) must be >= the number of --scenes "
+                             f"({len(self.scenes)})")  # fmt: skip
         if self.name is None:
-            count = self.n_agents if self.n_agents else ""
-            self.name = f"{self.algo}_{self.scenario}{count}_s{self.seed}"
+            if self.scenes:
+                label = "+".join(entry.replace(":", "") for entry in self.scenes)
+            else:
+                label = f"{self.scenario}{self.n_agents if self.n_agents else ''}"
+            self.name = f"{self.algo}_{label}_s{self.seed}"
         if self.out is None:
             self.out = str(Path("runs") / self.name)
 
@@ -166,11 +178,28 @@ def parse_args(argv: list[str] | None = None) -> Args:
 
 
 # ------------------------------------------------------------------------------ environments
-def env_options(args: Args, training: bool) -> dict[str, Any]:
-    """Options of ``vo_env.parallel_env`` for training (``training=True``) or evaluation."""
-    options: dict[str, Any] = {"scenario": args.scenario, "noise_scale": args.noise_scale}
-    if args.n_agents:
-        options["n_agents"] = args.n_agents
+def parse_scene(entry: str) -> tuple[str, int]:
+    """``"NAME"`` or ``"NAME:N_AGENTS"`` -> (name, n_agents; 0 = the scenario's own)."""
+    name, sep, count = entry.partition(":")
+    if not name or (sep and not count.isdigit()):
+        raise ValueError(f"--scenes entry {entry!r} is not NAME or NAME:N_AGENTS")
+    return name, int(count) if sep else 0
+
+
+def scene_list(args: Args) -> list[tuple[str, int]]:
+    """The training scenes: ``--scenes``, or the single ``--scenario`` / ``--n-agents``."""
+    return [parse_scene(e) for e in args.scenes] if args.scenes else [(args.scenario, args.n_agents)]
+
+
+def env_options(args: Args, training: bool, scene: tuple[str, int] | None = None) -> dict[str, Any]:
+    """Options of ``vo_env.parallel_env`` for training (``training=True``) or evaluation.
+
+    ``scene`` (name, n_agents) picks one of :func:`scene_list`; default: the first.
+    """
+    name, count = scene if scene is not None else scene_list(args)[0]
+    options: dict[str, Any] = {"scenario": name, "noise_scale": args.noise_scale}
+    if count:
+        options["n_agents"] = count
     if training:
         options["on_collision"] = args.on_collision
         if args.max_steps is not None:
@@ -195,11 +224,13 @@ def obs_scale(args: Args, n_neighbors: int) -> np.ndarray:
     return observation_scale(n_neighbors, scales)
 
 
-def make_env_fn(args: Args, env_wrapper: EnvWrapper | None = None) -> Callable[[], ParallelEnv]:
+def make_env_fn(
+    args: Args, env_wrapper: EnvWrapper | None = None, scene: tuple[str, int] | None = None
+) -> Callable[[], ParallelEnv]:
     """Factory of one wrapped training env; ``env_wrapper`` sits between the env and the scaling."""
 
     def make() -> ParallelEnv:
-        env: ParallelEnv = vo_env.parallel_env(**env_options(args, training=True))
+        env: ParallelEnv = vo_env.parallel_env(**env_options(args, training=True, scene=scene))
         if env_wrapper is not None:
             env = env_wrapper(env)
         env = ScaleActions(env)
@@ -209,7 +240,10 @@ def make_env_fn(args: Args, env_wrapper: EnvWrapper | None = None) -> Callable[[
 
 
 def make_vec_env(args: Args, env_wrapper: EnvWrapper | None = None) -> MultiAgentVecEnv:
-    return MultiAgentVecEnv([make_env_fn(args, env_wrapper) for _ in range(args.n_envs)])
+    """``n_envs`` training envs; with several scenes, env ``j`` runs scene ``j % len(scenes)``."""
+    scenes = scene_list(args)
+    fns = [make_env_fn(args, env_wrapper, scenes[j % len(scenes)]) for j in range(args.n_envs)]
+    return MultiAgentVecEnv(fns)
 
 
 def make_model(args: Args, venv: MultiAgentVecEnv) -> BaseAlgorithm:
@@ -238,6 +272,7 @@ def make_model(args: Args, venv: MultiAgentVecEnv) -> BaseAlgorithm:
         "obs_scale": base.scale.tolist(),
         "action_scale": float(base.unwrapped.accel_limit),
         "env_options": env_options(args, training=True),
+        "scenes": [env_options(args, training=True, scene=sc) for sc in scene_list(args)],
         "shield": args.shield,
     })  # fmt: skip
     return model
@@ -245,12 +280,26 @@ def make_model(args: Args, venv: MultiAgentVecEnv) -> BaseAlgorithm:
 
 # ------------------------------------------------------------------------------ evaluation
 def evaluate_model(model: BaseAlgorithm, path: Path, args: Args) -> dict[str, Any]:
-    """Save ``model`` to ``path`` and evaluate it with the shared harness on the evaluation seeds."""
+    """Save ``model`` to ``path`` and evaluate it with the shared harness on the evaluation seeds.
+
+    With several scenes each is evaluated on the same seeds; the summary pools every episode and
+    ``per_scene`` holds each scene's own.
+    """
     model.save(path)
     policy = f"ppo+shield:{path}" if args.shield else f"ppo:{path}"
-    rows = evaluate(EvalSpec(policy, env_options(args, training=False)), args.eval_episodes,
-                    seed=args.eval_seed, progress=False)  # fmt: skip
-    summary = summarize(rows)
+    rows, per_scene = [], {}
+    for scene in scene_list(args):
+        scene_rows = evaluate(EvalSpec(policy, env_options(args, training=False, scene=scene)),
+                              args.eval_episodes, seed=args.eval_seed, progress=False)  # fmt: skip
+        rows += scene_rows
+        per_scene[":".join(str(v) for v in scene if v)] = _without_seeds(summarize(scene_rows))
+    summary = _without_seeds(summarize(rows))
+    if len(per_scene) > 1:
+        summary["per_scene"] = per_scene
+    return summary
+
+
+def _without_seeds(summary: dict[str, Any]) -> dict[str, Any]:
     summary.pop("seeds", None)
     return summary
 
@@ -258,8 +307,11 @@ def evaluate_model(model: BaseAlgorithm, path: Path, args: Args) -> dict[str, An
 def format_eval(steps: int, s: dict[str, Any]) -> str:
     ttg = s.get("mean_time_to_goal")
     ttg_text = "-" if ttg is None else f"{ttg:.2f} s"
-    return (f"[eval] {steps:>10,d} agent-steps  success {s['success_rate']:.2f}  goal {s['goal_rate']:.2f}  "
+    text = (f"[eval] {steps:>10,d} agent-steps  success {s['success_rate']:.2f}  goal {s['goal_rate']:.2f}  "
             f"collisions {s['collisions_total']}  time to goal {ttg_text}")  # fmt: skip
+    for scene, each in s.get("per_scene", {}).items():
+        text += f"\n         {scene}: success {each['success_rate']:.2f}  goal {each['goal_rate']:.2f}"
+    return text
 
 
 class PeriodicEval(BaseCallback):
@@ -332,8 +384,9 @@ def train(args: Args, env_wrapper: EnvWrapper | None = None) -> dict[str, Any]:
     use_rich = importlib.util.find_spec("rich") is not None
     if args.progress and not use_rich:
         callbacks.append(TqdmProgress(args.total_timesteps))
-    print(f"training {args.algo} on {args.scenario} ({slots} agent slots = {args.n_envs} envs x "
-          f"{slots // args.n_envs} agents) for {args.total_timesteps:,d} agent-steps -> {out}",
+    where = " + ".join(args.scenes) if args.scenes else args.scenario
+    print(f"training {args.algo} on {where} ({slots} agent slots in {args.n_envs} envs) "
+          f"for {args.total_timesteps:,d} agent-steps -> {out}",
           flush=True)  # fmt: skip
     t0 = time.perf_counter()
     model.learn(args.total_timesteps, callback=CallbackList(callbacks),
@@ -369,7 +422,8 @@ def _version(module: str) -> str:
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
     try:
-        vo_env.parallel_env(**env_options(args, training=True))  # fail fast on a bad scenario
+        for scene in scene_list(args):  # fail fast on a bad scenario
+            vo_env.parallel_env(**env_options(args, training=True, scene=scene))
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

@@ -334,6 +334,47 @@ def test_injected_solver_failure(monkeypatch, dyn, dense: DenseTrackingQP, cvx):
     assert_failed(cvx.solve(data), data)
 
 
+def test_speed_cap_binds_and_paths_agree(dyn: DoubleIntegrator, dense: DenseTrackingQP, cvx):
+    """A 1 m/s cap on a reference at 2 m/s: every planned velocity axis within the cap, the
+    same solution on both paths, and a cap above v_max changes nothing."""
+    x0 = np.array([0.0, 0.0, 0.5, -0.5])
+    xref = np.zeros((N + 1, 4))
+    xref[:, 0] = 2.0 * DT * np.arange(N + 1)
+    xref[:, 1] = -1.5 * DT * np.arange(N + 1)
+    xref[:, 2:] = [2.0, -1.5]
+    capped = empty(x0, xref)
+    capped.v_cap = 1.0
+    a, b = dense.solve(capped), cvx.solve(capped)
+    assert_agree(a, b)
+    assert np.abs(a.x[1:, 2:]).max() == pytest.approx(1.0, abs=1e-7)
+    free = dense.solve(empty(x0, xref))
+    assert np.abs(free.x[1:, 2:]).max() > 1.5  # the cap bites
+    loose = empty(x0, xref)
+    loose.v_cap = 20.0
+    np.testing.assert_array_equal(dense.solve(loose).u, free.u)
+    # batched: capped and uncapped instances side by side give their single solutions
+    both = dense.solve_batch([capped, empty(x0, xref)])
+    np.testing.assert_allclose(both[0].u, a.u, atol=1e-12)
+    np.testing.assert_allclose(both[1].u, free.u, atol=1e-12)
+
+
+def test_speed_cap_below_current_speed_relaxes_to_braking(dense: DenseTrackingQP, cvx):
+    """At 3 m/s with a 0.5 m/s cap the problem stays feasible: the bound follows braking at
+    90% of u_max (3 - 0.9 * 0.25 k m/s at step k) until it meets the cap."""
+    x0 = np.array([0.0, 0.0, 3.0, 0.0])
+    xref = np.zeros((N + 1, 4))
+    xref[:, 0] = 3.0 * DT * np.arange(N + 1)
+    xref[:, 2] = 3.0
+    data = empty(x0, xref)
+    data.v_cap = 0.5
+    a, b = dense.solve(data), cvx.solve(data)
+    assert_agree(a, b)
+    bound = np.maximum(0.5, 3.0 - 0.9 * DT * dense.u_max * np.arange(1, N + 1))
+    assert np.all(a.x[1:, 2] <= bound + 1e-7)
+    assert a.x[1:, 2] == pytest.approx(bound, abs=1e-6)  # tracking presses against it
+    assert a.x[-1, 2] == pytest.approx(0.5, abs=1e-6)
+
+
 def test_infeasible_velocity_box_reports_failure(dense: DenseTrackingQP, cvx: CvxpyTrackingQP):
     """|v_0| = 11 m/s cannot get below 10 m/s in one step at 5 m/s^2: the hard box fails."""
     x0 = np.array([0.0, 0.0, 11.0, 0.0])
@@ -371,6 +412,9 @@ def _bad(data: QPData, **changes) -> QPData:
         ("n_rows", {"n_rows": 2.0}),
         ("u_warm", {"u_warm": np.zeros((N - 1, 2))}),
         ("u_warm", {"u_warm": np.full((N, 2), np.nan)}),
+        ("v_cap", {"v_cap": -0.1}),
+        ("v_cap", {"v_cap": np.nan}),
+        ("v_cap", {"v_cap": "fast"}),
     ],
 )
 def test_bad_input_raises_value_error(field, change, dense: DenseTrackingQP, cvx):

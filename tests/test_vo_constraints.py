@@ -1,0 +1,109 @@
+"""baselines/vo_constraints.py: the speed-and-separation cap (hand-worked cases and properties)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+import vo_env
+from baselines.registry import make_policy
+from baselines.vo_constraints import NeighborSet, separation_speed_cap
+
+
+def neighbours(positions: list[list[float]], radii: list[float], valid: list[bool] | None = None,
+               ) -> NeighborSet:  # fmt: skip
+    """One host's neighbour set (A = 1, K = len(positions), N = 0) at the given positions."""
+    k = len(positions)
+    mean = np.zeros((1, k, 1, 4))
+    mean[0, :, 0, :2] = positions
+    valid_arr = np.ones((1, k), bool) if valid is None else np.array([valid])
+    return NeighborSet(
+        ids=np.arange(k)[None], valid=valid_arr, mean=mean, cov=np.broadcast_to(np.eye(4), (1, k, 1, 4, 4)),
+        radii=np.array([radii], float), active=valid_arr.copy(),
+    )  # fmt: skip
+
+
+def cap(positions, radii, vel, valid=None, braking=2.5, host_radius=0.1, floor=0.0) -> float:
+    nb = neighbours(positions, radii, valid)
+    out = separation_speed_cap(np.zeros((1, 2)), np.array([vel], float), np.array([host_radius]), nb, braking,
+                               floor=floor)  # fmt: skip
+    return float(out[0])
+
+
+def test_hand_worked_caps():
+    # straight ahead, centres 1 m apart, radii 0.1 + 0.1: gap 0.8 m -> sqrt(2 * 2.5 * 0.8) = 2 m/s
+    assert cap([[1.0, 0.0]], [0.1], [1.0, 0.0]) == pytest.approx(2.0)
+    # 45 degrees off the heading still counts as ahead (cos 0.707 > 0.5); 90 degrees does not
+    d = 1.0 / math.sqrt(2.0)
+    assert cap([[d, d]], [0.1], [1.0, 0.0]) == pytest.approx(2.0)
+    assert cap([[0.0, 1.0]], [0.1], [1.0, 0.0]) == math.inf
+    assert cap([[-1.0, 0.0]], [0.1], [1.0, 0.0]) == math.inf  # behind
+    # the nearest neighbour ahead decides; an invalid (padding) slot never does
+    assert cap([[2.0, 0.0], [0.7, 0.1], [0.3, 0.0]], [0.1, 0.1, 0.1], [1.0, 0.0], valid=[True, True, False]) \
+        == pytest.approx(math.sqrt(2 * 2.5 * (math.hypot(0.7, 0.1) - 0.2)))  # fmt: skip
+    # standing still: nothing is ahead; overlapping ahead: cap 0 (default), or the floor
+    assert cap([[0.15, 0.0]], [0.1], [0.0, 0.0]) == math.inf
+    assert cap([[0.15, 0.0]], [0.1], [1.0, 0.0]) == 0.0
+    nb = neighbours([[0.15, 0.0]], [0.1])
+    assert separation_speed_cap(np.zeros((1, 2)), np.array([[1.0, 0.0]]), np.array([0.1]), nb, 2.5)[0] == 0.0
+    assert cap([[0.15, 0.0]], [0.1], [1.0, 0.0], floor=0.3) == 0.3
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    gap=st.floats(0.0, 5.0),
+    braking=st.floats(0.1, 10.0),
+    angle=st.floats(-1.0, 1.0),
+    speed=st.floats(0.01, 5.0),
+)
+def test_cap_is_the_stopping_speed_of_the_gap(gap, braking, angle, speed):
+    """Braking from the cap at ``braking`` stops exactly within the gap, for any heading
+    within 60 degrees of the neighbour."""
+    r = 0.2
+    pos = [[(gap + 2 * r) * math.cos(angle), (gap + 2 * r) * math.sin(angle)]]
+    v = cap(pos, [r], [speed, 0.0], braking=braking, host_radius=r)
+    assert v**2 / (2 * braking) == pytest.approx(gap, rel=1e-9, abs=1e-12)
+
+
+def test_vo_mpc_plans_respect_the_cap():
+    """In a crowd (paper4 centre, noise 1) every plan obeys its cap, or the braking relaxation
+    where the agent was faster than the cap."""
+    env = vo_env.parallel_env("paper4", noise_scale=1.0)
+    policy = make_policy("vo-mpc")
+    seen = []
+    original = policy._speed_caps
+
+    def spy(x0, radius, nb):
+        caps = original(x0, radius, nb)
+        seen.append((x0.copy(), caps.copy()))
+        return caps
+
+    policy._speed_caps = spy
+    obs, infos = env.reset(seed=0)
+    policy.reset(env, 0)
+    binding = 0
+    for _ in range(120):
+        actions = policy.act(obs, infos)
+        x0, caps = seen[-1]
+        for row, a in enumerate(obs):
+            plan = policy.plans[env.agent_name_mapping[a]]
+            if not np.isfinite(caps[row]):
+                continue
+            bound = np.maximum(caps[row], np.abs(x0[row, 2:]) - 0.9 * 0.25 * np.arange(1, 26)[:, None])
+            assert np.all(np.abs(plan[1:, 2:]) <= bound + 1e-6)
+            binding += int(np.abs(plan[1:, 2:]).max() > caps[row] - 1e-6)
+        obs, _, _, _, infos = env.step(actions)
+    assert binding > 0  # the cap was active somewhere, so the check above had teeth
+
+
+def test_braking_share_option():
+    assert "braking_share" in make_policy("vo-mpc").settings()
+    assert "braking_share" not in make_policy("vo-mpc", braking_share=0.0).settings()
+    assert make_policy("vo-mpc-paper").braking_share == 0.0
+    for bad in (-0.1, 1.5, float("nan"), True):
+        with pytest.raises(ValueError, match="braking_share"):
+            make_policy("vo-mpc", braking_share=bad)
