@@ -74,6 +74,7 @@ from baselines.mpc_qp import DEFAULT_RHO, DenseTrackingQP, QPData
 from baselines.policy import Policy
 from baselines.tracking import TRACKER_KINDS, make_team_tracker, optional_psd, tracker_settings
 from baselines.vo_constraints import (
+    DEFAULT_BRAKING_SHARE,
     DEFAULT_HEAD_ON_BAND,
     DEFAULT_MAX_NEIGHBORS,
     DEFAULT_RESPONSIBILITY,
@@ -83,6 +84,7 @@ from baselines.vo_constraints import (
     VOConstraintBuilder,
     feed_tracker,
     gather_neighbors,
+    separation_speed_cap,
 )
 from vo_env.noise import NoiseSpec
 
@@ -166,6 +168,11 @@ class VOShield:
         v_max: velocity bound per axis of the predictive plan, m/s.
         control_weight: the predictive filter's tiny input weight (keeps the planned inputs
             after the first one small).
+        braking_share: the VO-MPC's speed-and-separation cap in the one-step filter (rows
+            ``lo <= v_1 <= hi`` per axis, :func:`~baselines.vo_constraints.separation_speed_cap`,
+            relaxed to braking at 90% of the bound; default 0.5 as in the VO-MPC; 0 leaves it
+            out). Measured with ppo+shield (the unshielded-trained circle6 model, noise 1, seeds
+            0-59): 13 collisions without the cap, 4 with 0.5 (goal+shield: 0 either way).
     """
 
     name = "vo-shield"
@@ -192,7 +199,11 @@ class VOShield:
         control_weight: float = 1e-6,
         quiet_accel_psd: float | None = None,
         passive_accel_psd: float | None = 0.0,
+        braking_share: float = DEFAULT_BRAKING_SHARE,
     ) -> None:
+        if isinstance(braking_share, bool) or not (np.isfinite(braking_share) and 0 <= braking_share <= 1):
+            raise ValueError(f"braking_share must be a number in [0, 1], got {braking_share!r}")
+        self.braking_share = float(braking_share)
         self._builder_options = dict(delta=delta, mode=mode, kappa_cov=kappa_cov, time_horizon=time_horizon,
                                      safety_margin=safety_margin, position_uncertainty=position_uncertainty,
                                      responsibility=responsibility, head_on_band=head_on_band)  # fmt: skip
@@ -235,6 +246,7 @@ class VOShield:
             "v_max": self.v_max,
             "control_weight": self.control_weight,
             **tracker_settings(self.quiet_accel_psd, self.passive_accel_psd),
+            **({"braking_share": self.braking_share} if self.braking_share else {}),
         }
 
     # ------------------------------------------------------------------ episode set-up
@@ -336,6 +348,8 @@ class VOShield:
         used = np.isfinite(r)
         g = self.dt * n  # rows on u: g . u >= h  (m/s)
         h = np.where(used, r - np.einsum("ard,ad->ar", n, x0[:, 2:]), -np.inf)
+        if self.braking_share:
+            g, h, used = self._cap_rows(x0, radius, nb, g, h, used)
         margin = np.einsum("ard,ad->ar", g, u_c) - h
         safe = np.all(margin >= -SAFE_TOL, axis=1)
         out = u_c.copy()
@@ -353,6 +367,22 @@ class VOShield:
             qp_s[row] = time.perf_counter() - t
         self.last_rows = {"hosts": hosts, "g": g, "h": h}
         return out, status, slack, qp_s
+
+    def _cap_rows(self, x0, radius, nb, g, h, used):
+        """Append the speed cap as 4 rows per host on u (``+-v_1 <= bound`` per axis, m/s)."""
+        A = len(x0)
+        cap = separation_speed_cap(x0[:, :2], x0[:, 2:], radius, nb, self.braking_share * self.u_max)
+        v0 = x0[:, 2:]
+        relax = 0.9 * self.dt * self.u_max  # reachable by braking in one step at 90% of the bound
+        hi = np.maximum(cap[:, None], v0 - relax)  # v_1 <= hi
+        lo = -np.maximum(cap[:, None], -v0 - relax)  # v_1 >= lo
+        g_cap = np.zeros((A, 4, 2))
+        g_cap[:, 0, 0], g_cap[:, 1, 1], g_cap[:, 2, 0], g_cap[:, 3, 1] = -self.dt, -self.dt, self.dt, self.dt
+        h_cap = np.concatenate([v0 - hi, lo - v0], axis=1)  # (-dt u >= v0 - hi), (dt u >= lo - v0)
+        on = np.isfinite(cap)[:, None].repeat(4, axis=1)
+        h_cap = np.where(on, h_cap, -np.inf)
+        return (np.concatenate([g, g_cap], axis=1), np.concatenate([h, h_cap], axis=1),
+                np.concatenate([used, on], axis=1))  # fmt: skip
 
     def _predictive(self, hosts, x0, radius, nb, u_c):
         A, M, dt = len(hosts), self.horizon, self.dt

@@ -33,6 +33,11 @@ DEFAULT_RESPONSIBILITY = 0.5
 DEFAULT_SENSING_RADIUS = 2.0  # m
 DEFAULT_MAX_NEIGHBORS = 8
 DEFAULT_HEAD_ON_BAND = 1.0  # fraction of r_i + r_j
+#: Speed-and-separation cap of the VO-MPC and the shield: braking at this share of the input
+#: bound must stop short of the nearest neighbour ahead (separation_speed_cap). The VO-MPC's
+#: circle24 collisions were agents sprinting (to 1.9 m/s, behind schedule) into a crowd whose
+#: rows then could not all be met; the shield's, fast learned policies closing in (README).
+DEFAULT_BRAKING_SHARE = 0.5
 #: The speed-and-separation cap never goes below this, m/s per axis (default none: circle24 at
 #: noise 4, 7 seeds that collided without a cap: 2 collide with no floor, 3 with 0.5 m/s).
 CAP_FLOOR = 0.0

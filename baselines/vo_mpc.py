@@ -41,6 +41,7 @@ from baselines.mpc_qp import CvxpyTrackingQP, DenseTrackingQP, QPData
 from baselines.policy import Policy
 from baselines.tracking import TRACKER_KINDS, make_team_tracker, optional_psd, tracker_settings
 from baselines.vo_constraints import (
+    DEFAULT_BRAKING_SHARE,
     DEFAULT_HEAD_ON_BAND,
     DEFAULT_MAX_NEIGHBORS,
     DEFAULT_RESPONSIBILITY,
@@ -58,10 +59,6 @@ from vo_env.noise import NoiseSpec
 #: weight clip(0.3 / g, 1, 20), so the L1 penalty gives up far neighbours' constraints first.
 #: paper4, noise 4, seeds 0-199: 3 collisions (all grazes >= 0.192 m) against 6 with 0 (README).
 DEFAULT_SLACK_URGENCY = 0.3  # m
-#: Speed-and-separation cap: braking at this share of the input bound must stop short of the
-#: nearest neighbour ahead. circle24: the VO-MPC's collisions were agents sprinting (to 1.9 m/s,
-#: behind schedule) into a crowd whose rows then could not all be met (README).
-DEFAULT_BRAKING_SHARE = 0.5
 
 
 class MPCBase(Policy):

@@ -157,6 +157,33 @@ def test_an_unsafe_proposal_is_projected_onto_the_constraint_boundary():
     assert shield.last_rows["h"][0, 0] == pytest.approx(h, abs=1e-12)
 
 
+def test_the_speed_cap_limits_closing_in_on_a_neighbour_ahead():
+    """Host at 1.5 m/s behind a neighbour 0.8 m ahead moving away at 2 m/s: no VO row
+    binds, but the separation cap sqrt(2 * 2.5 * 0.6) = 1.732 m/s does; braking_share 0 passes."""
+    noise = NoiseSpec.noiseless()
+    cap = np.sqrt(2 * 0.5 * A_MAX * 0.6)
+    host, nb = np.array([0.0, 0.0, 1.5, 0.0]), np.array([0.8, 0.0, 2.0, 0.0])
+    u_prop = np.array([5.0, 0.0])
+    free = VOShield(braking_share=0.0)
+    free.reset(fake_env(2, noise))
+    assert free.filter({"agent_0": u_prop}, scene_infos([host, nb]))["agent_0"] is u_prop
+    shield = VOShield()
+    shield.reset(fake_env(2, noise))
+    u = shield.filter({"agent_0": u_prop}, scene_infos([host, nb]))["agent_0"]
+    assert shield.last_info["agent_0"]["status"] == "projected"
+    np.testing.assert_allclose(u, [(cap - 1.5) / DT, 0.0], atol=1e-9)
+    # already faster than the cap: v_1 may not exceed v_0 - 0.9 * dt * a_max (braking, feasible)
+    fast = np.array([0.0, 0.0, 3.0, 0.0])
+    shield.reset(fake_env(2, noise))
+    u = shield.filter({"agent_0": np.zeros(2)}, scene_infos([fast, [0.8, 0.0, 3.0, 0.0]]))["agent_0"]
+    np.testing.assert_allclose(u, [-0.9 * A_MAX, 0.0], atol=1e-9)
+    assert not shield.last_info["agent_0"]["fallback"]
+    assert shield.settings()["braking_share"] == 0.5 and "braking_share" not in free.settings()
+    for bad in (-0.5, 2.0, float("nan")):
+        with pytest.raises(ValueError, match="braking_share"):
+            VOShield(braking_share=bad)
+
+
 def test_project_2d_matches_cvxpy_on_random_feasible_and_infeasible_problems():
     rng = np.random.default_rng(7)
     seen = {"projected": 0, "softened": 0}
