@@ -485,7 +485,8 @@ class DenseTrackingQP(_TrackingQPBase):
         solver_options: extra keyword settings for ``daqp.solve`` (e.g. ``iter_limit``).
         soft_solver_options: settings added for the soft phase only. DAQP's default automatic
             proximal weight is the most accurate; a fixed ``{"eps_prox": 1.0}`` trades ~5e-6
-            in the inputs for a shorter tail of soft-phase solve times.
+            in the inputs for a shorter tail of soft-phase solve times. If the soft phase fails
+            with these settings it is retried once with ``solver_options`` alone.
     """
 
     def __init__(
@@ -688,6 +689,13 @@ class DenseTrackingQP(_TrackingQPBase):
                 self._h_soft, f_s, a_s, hi_s, lo_s, zs0, self.soft_solver_options
             )
             iters += it or 0
+            if status not in _OK_STATUS and self.soft_solver_options != self.solver_options:
+                # a fixed proximal weight can stall (paper4, noise 0.25, seed 43: 10^4 iterations
+                # without progress); DAQP's automatic weight solves the same problem in ~70
+                z, status, _lam, it = self._daqp(
+                    self._h_soft, f_s, a_s, hi_s, lo_s, zs0, self.solver_options
+                )
+                iters += it or 0
         else:
             a_s, lo_s, hi_s = self._soft_system(c, a, lo, hi)
             f_s = np.concatenate([np.full(nl, self.rho), ft])

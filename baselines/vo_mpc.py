@@ -59,6 +59,10 @@ from vo_env.noise import NoiseSpec
 #: weight clip(0.3 / g, 1, 20), so the L1 penalty gives up far neighbours' constraints first.
 #: paper4, noise 4, seeds 0-199: 3 collisions (all grazes >= 0.192 m) against 6 with 0 (README).
 DEFAULT_SLACK_URGENCY = 0.3  # m
+#: DAQP settings of the softened phase (zero Hessian on the slacks): a fixed proximal weight of 1
+#: solves it ~10x faster than the automatic default, to ~1e-5 in u. It can stall (once in 30,000
+#: agent-steps of paper4); after 2000 iterations the solve is retried with the automatic weight.
+SOFT_DAQP_OPTIONS = {"eps_prox": 1.0, "iter_limit": 2000}
 
 
 class MPCBase(Policy):
@@ -184,11 +188,8 @@ class MPCBase(Policy):
             if self.rho is not None:
                 options["rho"] = self.rho
             if self.solver_kind == "dense":
-                # DAQP's proximal weight for the softened phase (zero Hessian on the slacks):
-                # eps_prox = 1 solves it ~10x faster than the automatic default, to ~1e-5 in u
-                self._solver = DenseTrackingQP(
-                    self.dynamics, soft_solver_options={"eps_prox": 1.0}, **options
-                )
+                self._solver = DenseTrackingQP(self.dynamics, soft_solver_options=SOFT_DAQP_OPTIONS,
+                                               **options)
             else:
                 per = self.separate_slack_steps + 1
                 self._solver = CvxpyTrackingQP(self.dynamics, slack_layout=(per, per - 1), **options)

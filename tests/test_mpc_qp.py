@@ -7,6 +7,8 @@ violated by the unconstrained solution (the rows matter) while the hard problem 
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import cvxpy as cp
 import numpy as np
 import pytest
@@ -373,6 +375,24 @@ def test_speed_cap_below_current_speed_relaxes_to_braking(dense: DenseTrackingQP
     assert np.all(a.x[1:, 2] <= bound + 1e-7)
     assert a.x[1:, 2] == pytest.approx(bound, abs=1e-6)  # tracking presses against it
     assert a.x[-1, 2] == pytest.approx(0.5, abs=1e-6)
+
+
+def test_a_stalled_soft_solve_is_retried_with_the_automatic_proximal_weight(dyn: DoubleIntegrator):
+    """A softened problem captured from the VO-MPC (paper4, noise 0.25, seed 43, step 116: 8
+    neighbours, 200 rows, a speed cap) on which DAQP with the fixed proximal weight stalls; the
+    retry solves it and agrees with the CVXPY reference."""
+    from baselines.vo_mpc import SOFT_DAQP_OPTIONS
+
+    raw = np.load(Path(__file__).parent / "data" / "stalled_soft_qp.npz")
+    data = QPData(**{k: raw[k] for k in ("x0", "xref", "G", "h", "step", "slack", "u_warm")},
+                  n_rows=int(raw["n_rows"]), v_cap=float(raw["v_cap"]))  # fmt: skip
+    qp = DenseTrackingQP(dyn, max_slacks=72, max_rows=200, soft_solver_options=SOFT_DAQP_OPTIONS)
+    sol = qp.solve(data)
+    assert sol.ok and sol.iterations > SOFT_DAQP_OPTIONS["iter_limit"]  # the first try stalled
+    ref = CvxpyTrackingQP(dyn, max_slacks=72, max_rows=200, slack_layout=(9, 8)).solve(data)
+    np.testing.assert_allclose(sol.u, ref.u, atol=1e-4)
+    np.testing.assert_allclose(sol.slack, ref.slack, atol=1e-5)
+    assert sol.slack.max() > 0.1  # softened indeed
 
 
 def test_infeasible_velocity_box_reports_failure(dense: DenseTrackingQP, cvx: CvxpyTrackingQP):
