@@ -2,14 +2,14 @@
 """Compare learned policies and planners, with and without the safety shield, on the same seeds.
 
 Policies (default): ``goal``, ``goal+shield``, ``ppo:MODEL``, ``ppo+shield:MODEL`` (trained
-without the shield), ``ppo+shield:SHIELD_MODEL`` (trained with the shield in the loop, when the
-file exists), ``vo-mpc``, ``orca``; scenarios: the 6-agent circle, an 8-agent crossing and a
-6-agent swap crossed by 3 non-cooperative movers, at noise 1. Writes under ``--out`` (default
-``results/compare/``) a markdown report with the table (success rate with its 95% interval,
-goal rate, mean time to goal, intervention rate, compute time per agent-step) and a plot of one
-shielded episode with the shield's interventions marked. Resumable like
-``scripts/reproduce_paper.py``: every finished episode is appended to ``cells/<cell>.jsonl`` and
-skipped on the next run.
+without the shield), ``ppo:SHIELD_MODEL`` and ``ppo+shield:SHIELD_MODEL`` (trained with the
+shield in the loop on all three scenes, when the file exists), ``vo-mpc``, ``orca``;
+scenarios: the 6-agent circle, an 8-agent crossing and a 6-agent swap crossed by 3
+non-cooperative movers, at noise 1. Writes under ``--out`` (default ``results/compare/``) a
+markdown report with the table (success rate with its 95% interval, goal rate, mean time to
+goal, intervention rate, compute time per agent-step) and a plot of one shielded episode with
+the shield's interventions marked. Resumable like ``scripts/reproduce_paper.py``: every
+finished episode is appended to ``cells/<cell>.jsonl`` and skipped on the next run.
 
 Examples::
 
@@ -44,8 +44,9 @@ def parse_args(argv=None) -> argparse.Namespace:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--out", type=Path, default=Path("results/compare"))
     p.add_argument("--model", default=str(ROOT / "models/ppo_circle6.zip"), help="SB3 model (trusted file)")
-    p.add_argument("--shield-model", default=str(ROOT / "models/ppo_shield_circle6.zip"),
-                   help="SB3 model trained with the shield in the loop (skipped if missing)")  # fmt: skip
+    p.add_argument("--shield-model", default=str(ROOT / "models/ppo_shield_mix.zip"),
+                   help="SB3 model trained with the shield in the loop, run with and without it "
+                        "(skipped if missing)")  # fmt: skip
     p.add_argument("--policies", help="comma-separated policy names (default: the list above)")
     p.add_argument("--scenarios", default=",".join(SCENARIOS), help=f"from {', '.join(SCENARIOS)}")
     p.add_argument("--episodes", type=int, default=100)
@@ -67,7 +68,10 @@ def parse_args(argv=None) -> argparse.Namespace:
 
 
 def cells(args) -> list[Cell]:
-    shielded = f",ppo+shield:{args.shield_model}" if Path(args.shield_model).is_file() else ""
+    # the shield-trained model also runs without the shield: what the shield does for it
+    shielded = ""
+    if Path(args.shield_model).is_file():
+        shielded = f",ppo:{args.shield_model},ppo+shield:{args.shield_model}"
     learned = f"ppo:{args.model},ppo+shield:{args.model}{shielded}"
     policies = args.policies or f"goal,goal+shield,{learned},vo-mpc,orca"
     out = []

@@ -19,6 +19,7 @@ from vo_env.scenarios import Scenario
 ROOT = Path(__file__).resolve().parents[1]
 SHIPPED = ROOT / "models" / "ppo_circle6.zip"
 SHIPPED_SHIELD = ROOT / "models" / "ppo_shield_circle6.zip"  # trained with the shield in the loop
+SHIPPED_MIX = ROOT / "models" / "ppo_shield_mix.zip"  # the same, on circle6 + crossing8 + movers6
 
 
 def load_train_script():
@@ -153,6 +154,28 @@ def test_shield_sits_in_the_training_loop():
     assert not done.any() and all("shield" in i for i in info)  # telemetry reaches SB3's infos
 
 
+def test_several_scenes_are_dealt_to_the_training_envs(tmp_path):
+    """--scenes circle:3 crossing:4 with 3 envs: scenes round-robin (3 + 4 + 3 agent slots), one
+    shared space, the evaluation covers every scene; malformed entries are rejected by name."""
+    train = load_train_script()
+    args = train.Args(scenes=("circle:3", "crossing:4"), n_envs=3, n_steps=8, batch_size=20, n_epochs=1,
+                      total_timesteps=20, eval_every=0, eval_episodes=1, checkpoint_every=0, progress=False,
+                      max_steps=20, out=str(tmp_path / "mix"))  # fmt: skip
+    assert args.name == "ppo_circle3+crossing4_s0"
+    venv = train.make_vec_env(args)
+    assert [len(e.possible_agents) for e in venv.envs] == [3, 4, 3] and venv.num_envs == 10
+    assert [e.unwrapped.scenario.name for e in venv.envs] == ["circle3", "crossing4", "circle3"]
+    model = train.make_model(args, venv)
+    summary = train.evaluate_model(model, tmp_path / "mix.zip", args)
+    assert set(summary["per_scene"]) == {"circle:3", "crossing:4"}
+    assert summary["episodes"] == 2 and all(s["episodes"] == 1 for s in summary["per_scene"].values())
+    for bad, message in (("circle:x", "NAME or NAME:N_AGENTS"), (":3", "NAME or NAME:N_AGENTS")):
+        with pytest.raises(ValueError, match=message):
+            train.Args(scenes=(bad,), out="unused")
+    with pytest.raises(ValueError, match="--n-envs"):
+        train.Args(scenes=("circle:3", "crossing:4"), n_envs=1, out="unused")
+
+
 def test_train_script_end_to_end_then_evaluate(tmp_path):
     out = tmp_path / "run"
     cmd = [sys.executable, str(ROOT / "scripts" / "train.py"), "--total-timesteps", "256", "--n-envs", "1",
@@ -175,7 +198,8 @@ def test_train_script_end_to_end_then_evaluate(tmp_path):
 
 
 # ------------------------------------------------------------------------------ SB3Policy
-@pytest.mark.parametrize("path", [SHIPPED, SHIPPED_SHIELD], ids=["ppo", "ppo-shield-trained"])
+@pytest.mark.parametrize("path", [SHIPPED, SHIPPED_SHIELD, SHIPPED_MIX],
+                         ids=["ppo", "ppo-shield-trained", "ppo-shield-trained-3-scenes"])  # fmt: skip
 def test_shipped_model_loads_and_acts_in_one_batched_call(path):
     from agents.sb3_policy import SB3Policy
 
