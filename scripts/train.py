@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import functools
 import importlib.util
 import platform
 import sys
@@ -96,6 +97,8 @@ class Args:
     obs_velocity_scale: float = opt(ObsScales.velocity, "observation scale of velocities, m/s")
     obs_radius_scale: float = opt(ObsScales.radius, "observation scale of radii, m")
     shield: bool = opt(False, "train with the VO safety shield (baselines.shield.ShieldWrapper) in the loop")
+    intervention_penalty: float = opt(0.0, "with --shield: reward minus this times the shield's correction "
+                                      "(m/s^2) whenever it intervenes (ShieldWrapper)")  # fmt: skip
     # --- optimisation (shared)
     learning_rate: float = opt(3e-4, "Adam learning rate")
     gamma: float = opt(0.99, "discount factor per 0.05 s step")
@@ -130,6 +133,10 @@ class Args:
         for key in ("total_timesteps", "n_envs", "torch_threads", "n_steps", "n_epochs", "batch_size"):
             if getattr(self, key) < 1:
                 raise ValueError(f"--{key.replace('_', '-')} must be >= 1")
+        if not (np.isfinite(self.intervention_penalty) and self.intervention_penalty >= 0):
+            raise ValueError("--intervention-penalty must be a number >= 0")
+        if self.intervention_penalty and not self.shield:
+            raise ValueError("--intervention-penalty needs --shield")
         if self.n_agents < 0 or self.eval_episodes < 0 or self.eval_every < 0 or self.checkpoint_every < 0:
             raise ValueError("--n-agents, --eval-episodes, --eval-every and --checkpoint-every must be >= 0")
         self.scenes = tuple(str(entry) for entry in self.scenes)
@@ -217,6 +224,13 @@ def shield_wrapper() -> EnvWrapper:
             "train without --shield until the shield is available"
         ) from None
     return ShieldWrapper
+
+
+def training_wrapper(args: Args) -> EnvWrapper | None:
+    """The env wrapper ``--shield`` asks for (with ``--intervention-penalty``), else None."""
+    if not args.shield:
+        return None
+    return functools.partial(shield_wrapper(), intervention_penalty=args.intervention_penalty)
 
 
 def obs_scale(args: Args, n_neighbors: int) -> np.ndarray:
@@ -365,8 +379,8 @@ class TqdmProgress(BaseCallback):
 # ------------------------------------------------------------------------------ main
 def train(args: Args, env_wrapper: EnvWrapper | None = None) -> dict[str, Any]:
     """Run one training; return what goes into ``train.json``."""
-    if env_wrapper is None and args.shield:
-        env_wrapper = shield_wrapper()
+    if env_wrapper is None:
+        env_wrapper = training_wrapper(args)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     torch.set_num_threads(args.torch_threads)

@@ -152,6 +152,12 @@ def test_shield_sits_in_the_training_loop():
     venv.reset()
     _, _, done, info = venv.step(np.zeros((3, 2), dtype=np.float32))
     assert not done.any() and all("shield" in i for i in info)  # telemetry reaches SB3's infos
+    assert train.training_wrapper(args) is None  # no --shield
+    penalised = train.Args(n_agents=3, n_envs=1, shield=True, intervention_penalty=0.02, out="unused")
+    wrapped = train.make_vec_env(penalised, train.training_wrapper(penalised)).envs[0]
+    assert wrapped.env.env.intervention_penalty == 0.02  # ScaleObservations(ScaleActions(ShieldWrapper))
+    with pytest.raises(ValueError, match="needs --shield"):
+        train.Args(intervention_penalty=0.1, out="unused")
 
 
 def test_several_scenes_are_dealt_to_the_training_envs(tmp_path):
