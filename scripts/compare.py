@@ -3,7 +3,8 @@
 
 Policies (default): ``goal``, ``goal+shield``, ``ppo:MODEL``, ``ppo+shield:MODEL`` (trained
 without the shield), ``ppo:SHIELD_MODEL`` and ``ppo+shield:SHIELD_MODEL`` (trained with the
-shield in the loop on all three scenes, when the file exists), ``vo-mpc``, ``orca``;
+shield in the loop on all three scenes, default ``models/ppo_shield_mix_pen.zip``, when the
+file exists), ``vo-mpc``, ``orca``;
 scenarios: the 6-agent circle, an 8-agent crossing and a 6-agent swap crossed by 3
 non-cooperative movers, at noise 1. Writes under ``--out`` (default ``results/compare/``) a
 markdown report with the table (success rate with its 95% interval, goal rate, mean time to
@@ -44,7 +45,7 @@ def parse_args(argv=None) -> argparse.Namespace:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--out", type=Path, default=Path("results/compare"))
     p.add_argument("--model", default=str(ROOT / "models/ppo_circle6.zip"), help="SB3 model (trusted file)")
-    p.add_argument("--shield-model", default=str(ROOT / "models/ppo_shield_mix.zip"),
+    p.add_argument("--shield-model", default=str(ROOT / "models/ppo_shield_mix_pen.zip"),
                    help="SB3 model trained with the shield in the loop, run with and without it "
                         "(skipped if missing)")  # fmt: skip
     p.add_argument("--policies", help="comma-separated policy names (default: the list above)")
