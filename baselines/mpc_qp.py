@@ -72,6 +72,7 @@ except ImportError:  # pragma: no cover - exercised only where daqp is missing
     daqp = None
 
 __all__ = [
+    "CAP_BRAKING",
     "CLARABEL_TOLERANCES",
     "DAQP_EXIT_STATUS",
     "DEFAULT_HORIZON",
@@ -84,6 +85,7 @@ __all__ = [
     "QPData",
     "QPSolution",
     "TrackingQP",
+    "speed_cap_bounds",
 ]
 
 DEFAULT_HORIZON = 25
@@ -96,7 +98,26 @@ DEFAULT_U_MAX = 5.0
 #: A speed cap below the current speed is relaxed to braking at this share of the input bound.
 #: circle24 at noise 4 (VO-MPC, 7 seeds that collided without a cap): 2 collide with 0.9, 3 with
 #: 0.5 (and a 0.5 m/s floor on the cap).
-_CAP_BRAKING = 0.9
+CAP_BRAKING = 0.9
+
+
+def speed_cap_bounds(
+    cap: np.ndarray, v_free: np.ndarray, braking: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Velocity bounds ``lo <= v <= hi`` (m/s, per component) under a speed cap, kept reachable.
+
+    Args:
+        cap: caps in m/s, broadcastable against ``v_free`` (e.g. (na, 1)).
+        v_free: velocities reached with zero input (the current velocity for a double integrator).
+        braking: the velocity change braking achieves by then, m/s (``k * CAP_BRAKING * u_max dt``
+            at step ``k``), broadcastable.
+
+    A cap below ``|v_free|`` is relaxed to ``|v_free| - braking``, so the bounds never exclude
+    every reachable velocity. Shared by the QP's velocity box and the shield's one-step rows.
+    """
+    hi = np.maximum(cap, v_free - braking)
+    lo = -np.maximum(cap, -v_free - braking)
+    return lo, hi
 
 #: DAQP exit flags (daqp ``types.h``) mapped to the status strings of :class:`QPSolution`.
 DAQP_EXIT_STATUS: dict[int, str] = {
@@ -420,10 +441,9 @@ class _TrackingQPBase:
         """Bounds (na, N nv) under caps ``cap`` (na, 1), given the zero-input velocities ``v0``
         (na, N nv, step-major): a cap below ``|v0|`` is relaxed to braking at 90% of ``u_max``."""
         n = self.horizon
-        brake = _CAP_BRAKING * (np.arange(1, n + 1)[:, None] * self._dv_step).reshape(-1)  # (N nv,)
-        hi = np.minimum(self.v_max, np.maximum(cap, v0 - brake))
-        lo = -np.minimum(self.v_max, np.maximum(cap, -v0 - brake))
-        return lo, hi
+        brake = CAP_BRAKING * (np.arange(1, n + 1)[:, None] * self._dv_step).reshape(-1)  # (N nv,)
+        lo, hi = speed_cap_bounds(cap, v0, brake)
+        return np.maximum(lo, -self.v_max), np.minimum(hi, self.v_max)
 
     def _rollout(self, x0: np.ndarray, u: np.ndarray) -> np.ndarray:
         """Nominal states (N+1, nx) from ``x0`` under inputs ``u`` (N, nu)."""

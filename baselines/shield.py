@@ -70,7 +70,7 @@ from pettingzoo import ParallelEnv
 from pettingzoo.utils.wrappers import BaseParallelWrapper
 
 from baselines.estimation import DEFAULT_ACCEL_PSD, cv_horizon, cv_process_noise
-from baselines.mpc_qp import DEFAULT_RHO, DenseTrackingQP, QPData
+from baselines.mpc_qp import CAP_BRAKING, DEFAULT_RHO, DenseTrackingQP, QPData, speed_cap_bounds
 from baselines.policy import Policy
 from baselines.tracking import TRACKER_KINDS, make_team_tracker, optional_psd, tracker_settings
 from baselines.vo_constraints import (
@@ -82,6 +82,7 @@ from baselines.vo_constraints import (
     DEFAULT_SENSING_RADIUS,
     DEFAULT_TIME_HORIZON,
     VOConstraintBuilder,
+    check_braking_share,
     feed_tracker,
     gather_neighbors,
     separation_speed_cap,
@@ -201,9 +202,7 @@ class VOShield:
         passive_accel_psd: float | None = 0.0,
         braking_share: float = DEFAULT_BRAKING_SHARE,
     ) -> None:
-        if isinstance(braking_share, bool) or not (np.isfinite(braking_share) and 0 <= braking_share <= 1):
-            raise ValueError(f"braking_share must be a number in [0, 1], got {braking_share!r}")
-        self.braking_share = float(braking_share)
+        self.braking_share = check_braking_share(braking_share)
         self._builder_options = dict(delta=delta, mode=mode, kappa_cov=kappa_cov, time_horizon=time_horizon,
                                      safety_margin=safety_margin, position_uncertainty=position_uncertainty,
                                      responsibility=responsibility, head_on_band=head_on_band)  # fmt: skip
@@ -373,9 +372,7 @@ class VOShield:
         A = len(x0)
         cap = separation_speed_cap(x0[:, :2], x0[:, 2:], radius, nb, self.braking_share * self.u_max)
         v0 = x0[:, 2:]
-        relax = 0.9 * self.dt * self.u_max  # reachable by braking in one step at 90% of the bound
-        hi = np.maximum(cap[:, None], v0 - relax)  # v_1 <= hi
-        lo = -np.maximum(cap[:, None], -v0 - relax)  # v_1 >= lo
+        lo, hi = speed_cap_bounds(cap[:, None], v0, CAP_BRAKING * self.dt * self.u_max)  # on v_1
         g_cap = np.zeros((A, 4, 2))
         g_cap[:, 0, 0], g_cap[:, 1, 1], g_cap[:, 2, 0], g_cap[:, 3, 1] = -self.dt, -self.dt, self.dt, self.dt
         h_cap = np.concatenate([v0 - hi, lo - v0], axis=1)  # (-dt u >= v0 - hi), (dt u >= lo - v0)

@@ -126,6 +126,14 @@ def gather_neighbors(
     )
 
 
+def check_braking_share(value: float) -> float:
+    """``braking_share`` of the VO-MPC and the shield: a number in [0, 1] (0: no speed cap)."""
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)) \
+            or not (np.isfinite(value) and 0 <= value <= 1):  # fmt: skip
+        raise ValueError(f"braking_share must be a number in [0, 1], got {value!r}")
+    return float(value)
+
+
 def separation_speed_cap(
     host_pos: np.ndarray,
     host_vel: np.ndarray,

@@ -49,6 +49,7 @@ from baselines.vo_constraints import (
     DEFAULT_SENSING_RADIUS,
     DEFAULT_TIME_HORIZON,
     VOConstraintBuilder,
+    check_braking_share,
     feed_tracker,
     gather_neighbors,
     separation_speed_cap,
@@ -361,10 +362,8 @@ class VOMPC(MPCBase):
     ) -> None:
         if not np.isfinite(slack_urgency) or slack_urgency < 0:
             raise ValueError(f"slack_urgency must be a number >= 0 m, got {slack_urgency!r}")
-        if isinstance(braking_share, bool) or not (np.isfinite(braking_share) and 0 <= braking_share <= 1):
-            raise ValueError(f"braking_share must be a number in [0, 1], got {braking_share!r}")
         self.slack_urgency = float(slack_urgency)
-        self.braking_share = float(braking_share)
+        self.braking_share = check_braking_share(braking_share)
         self._builder_options = dict(delta=delta, mode=mode, kappa_cov=kappa_cov, time_horizon=time_horizon,
                                      safety_margin=safety_margin, position_uncertainty=position_uncertainty,
                                      responsibility=responsibility, head_on_band=head_on_band,
