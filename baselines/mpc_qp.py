@@ -232,6 +232,11 @@ class _Checked:
     v_cap: float | None  # m/s per axis
 
 
+def _cap_of(c: _Checked) -> float:
+    """The instance's speed cap, m/s (``inf`` when it has none)."""
+    return math.inf if c.v_cap is None else c.v_cap
+
+
 def _weight(value: Any, dim: int, name: str, *, definite: bool) -> np.ndarray:
     """A symmetric (dim, dim) weight from a matrix or its diagonal; checks (semi)definiteness."""
     w = np.asarray(value, dtype=float)
@@ -430,16 +435,14 @@ class _TrackingQPBase:
     def _velocity_bounds(self, c: _Checked) -> tuple[np.ndarray, np.ndarray]:
         """(N, nv) lower and upper bounds of the bounded velocity components at steps 1..N."""
         n, nv = self.horizon, len(self.velocity_index)
-        if c.v_cap is None or c.v_cap >= self.v_max:
-            hi = np.full((n, nv), self.v_max)
-            return -hi, hi
         v_free = (self.Phi @ c.x0)[:, list(self.velocity_index)].reshape(1, -1)  # inputs zero
-        lo, hi = self._capped_bounds(np.array([[c.v_cap]]), v_free)
+        lo, hi = self._capped_bounds(np.array([[_cap_of(c)]]), v_free)
         return lo.reshape(n, nv), hi.reshape(n, nv)
 
     def _capped_bounds(self, cap: np.ndarray, v0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Bounds (na, N nv) under caps ``cap`` (na, 1), given the zero-input velocities ``v0``
-        (na, N nv, step-major): a cap below ``|v0|`` is relaxed to braking at 90% of ``u_max``."""
+        """Bounds (na, N nv) under caps ``cap`` (na, 1; ``inf``: none, the ``v_max`` box), given the
+        zero-input velocities ``v0`` (na, N nv, step-major): a cap below ``|v0|`` is relaxed to
+        braking at 90% of ``u_max``."""
         n = self.horizon
         brake = CAP_BRAKING * (np.arange(1, n + 1)[:, None] * self._dv_step).reshape(-1)  # (N nv,)
         lo, hi = speed_cap_bounds(cap, v0, brake)
@@ -585,14 +588,9 @@ class DenseTrackingQP(_TrackingQPBase):
         lo_fix = np.empty((na, self._n_fixed))
         hi_fix = np.empty((na, self._n_fixed))
         lo_fix[:, :nu_n], hi_fix[:, :nu_n] = -self.u_max, self.u_max
-        np.subtract(-self.v_max, vfree, out=lo_fix[:, nu_n:])
-        np.subtract(self.v_max, vfree, out=hi_fix[:, nu_n:])
-        capped = [i for i, c in enumerate(checked) if c.v_cap is not None and c.v_cap < self.v_max]
-        if capped:  # per-instance speed caps, all at once
-            cap = np.array([checked[i].v_cap for i in capped])[:, None]
-            lo_v, hi_v = self._capped_bounds(cap, vfree[capped])
-            lo_fix[capped, nu_n:] = lo_v - vfree[capped]
-            hi_fix[capped, nu_n:] = hi_v - vfree[capped]
+        lo_v, hi_v = self._capped_bounds(np.array([_cap_of(c) for c in checked])[:, None], vfree)
+        np.subtract(lo_v, vfree, out=lo_fix[:, nu_n:])
+        np.subtract(hi_v, vfree, out=hi_fix[:, nu_n:])
         m_each = [c.h.shape[0] for c in checked]
         offsets = np.zeros(na + 1, dtype=np.int64)
         np.cumsum(m_each, out=offsets[1:])
