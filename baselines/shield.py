@@ -74,7 +74,6 @@ from baselines.mpc_qp import CAP_BRAKING, DEFAULT_RHO, DenseTrackingQP, QPData, 
 from baselines.policy import Policy
 from baselines.tracking import TRACKER_KINDS, make_team_tracker, optional_psd, tracker_settings
 from baselines.vo_constraints import (
-    DEFAULT_BRAKING_SHARE,
     DEFAULT_HEAD_ON_BAND,
     DEFAULT_MAX_NEIGHBORS,
     DEFAULT_RESPONSIBILITY,
@@ -96,6 +95,12 @@ except ImportError:  # pragma: no cover - daqp is a dependency of the package
 
 __all__ = ["ShieldWrapper", "ShieldedPolicy", "VOShield", "project_2d"]
 
+#: The shield's speed-and-separation share of the input bound (the VO-MPC's is 0.5). Two agents
+#: closing head-on at the cap, both braking at 90% of the bound, stop within the gap when
+#: 2 * share / 0.9 <= 1, i.e. share <= 0.45. Measured behind the shield with the sight limit (PPO
+#: models, noise 1, seeds 0-99 per scene, README): 0.4 gave 0 collisions in 300 episodes for the
+#: shield-trained model, 0.5 gave 3.
+SHIELD_BRAKING_SHARE = 0.4
 #: A proposal is safe when every row holds to this tolerance (m/s).
 SAFE_TOL = 1e-9
 #: A QP solution counts as satisfying a row to this tolerance (m/s), else it is softened.
@@ -169,11 +174,15 @@ class VOShield:
         v_max: velocity bound per axis of the predictive plan, m/s.
         control_weight: the predictive filter's tiny input weight (keeps the planned inputs
             after the first one small).
-        braking_share: the VO-MPC's speed-and-separation cap in the one-step filter (rows
+        braking_share: the speed-and-separation cap of the one-step filter (rows
             ``lo <= v_1 <= hi`` per axis, :func:`~baselines.vo_constraints.separation_speed_cap`,
-            relaxed to braking at 90% of the bound; default 0.5 as in the VO-MPC; 0 leaves it
-            out). Measured with ppo+shield (the unshielded-trained circle6 model, noise 1, seeds
-            0-59): 13 collisions without the cap, 4 with 0.5 (goal+shield: 0 either way).
+            relaxed to braking at 90% of the bound; default :data:`SHIELD_BRAKING_SHARE`, 0.4;
+            0 leaves the cap out, and with it the sight limit).
+        sight_limit: also cap every agent, whatever it sees, at the speed that stops it within
+            the sensing radius (space beyond it counts as occupied; default on). Learned
+            policies run at up to 5.7 m/s, and a neighbour that appears at 2 m is then too
+            close to avoid: ``ppo_shield_mix_pen`` on crossing8 collided in 2 of 100 episodes
+            without it, 0 with it (README).
     """
 
     name = "vo-shield"
@@ -200,9 +209,13 @@ class VOShield:
         control_weight: float = 1e-6,
         quiet_accel_psd: float | None = None,
         passive_accel_psd: float | None = 0.0,
-        braking_share: float = DEFAULT_BRAKING_SHARE,
+        braking_share: float = SHIELD_BRAKING_SHARE,
+        sight_limit: bool = True,
     ) -> None:
         self.braking_share = check_braking_share(braking_share)
+        if not isinstance(sight_limit, (bool, np.bool_)):
+            raise ValueError(f"sight_limit must be True or False, got {sight_limit!r}")
+        self.sight_limit = bool(sight_limit)
         self._builder_options = dict(delta=delta, mode=mode, kappa_cov=kappa_cov, time_horizon=time_horizon,
                                      safety_margin=safety_margin, position_uncertainty=position_uncertainty,
                                      responsibility=responsibility, head_on_band=head_on_band)  # fmt: skip
@@ -246,6 +259,7 @@ class VOShield:
             "control_weight": self.control_weight,
             **tracker_settings(self.quiet_accel_psd, self.passive_accel_psd),
             **({"braking_share": self.braking_share} if self.braking_share else {}),
+            **({"sight_limit": True} if self.braking_share and self.sight_limit else {}),
         }
 
     # ------------------------------------------------------------------ episode set-up
@@ -370,7 +384,9 @@ class VOShield:
     def _cap_rows(self, x0, radius, nb, g, h, used):
         """Append the speed cap as 4 rows per host on u (``+-v_1 <= bound`` per axis, m/s)."""
         A = len(x0)
-        cap = separation_speed_cap(x0[:, :2], x0[:, 2:], radius, nb, self.braking_share * self.u_max)
+        sight = self.sensing_radius if self.sight_limit else None
+        cap = separation_speed_cap(x0[:, :2], x0[:, 2:], radius, nb, self.braking_share * self.u_max,
+                                   sight=sight)  # fmt: skip
         v0 = x0[:, 2:]
         lo, hi = speed_cap_bounds(cap[:, None], v0, CAP_BRAKING * self.dt * self.u_max)  # on v_1
         g_cap = np.zeros((A, 4, 2))

@@ -142,6 +142,7 @@ def separation_speed_cap(
     braking: float,
     floor: float = CAP_FLOOR,
     ahead_cos: float = AHEAD_COS,
+    sight: float | None = None,
 ) -> np.ndarray:
     """Speed-and-separation cap of each host, m/s per axis: ``max(floor, sqrt(2 braking g))``.
 
@@ -156,9 +157,12 @@ def separation_speed_cap(
         host_pos, host_vel: (A, 2) measured positions (m) and velocities (m/s).
         radius: (A,) host radii, m. nb: the hosts' neighbour set. braking: m/s^2 (> 0).
         floor: smallest cap, m/s (default 0).
+        sight: sensing radius, m, or None. When given, space beyond it counts as occupied by a
+            neighbour of the host's own radius: every host, whatever it sees, is capped at the
+            speed that stops it within ``sight - 2 r`` (no outrunning the sensor).
 
     Returns:
-        (A,) caps in m/s (``inf`` where nothing is ahead).
+        (A,) caps in m/s (``inf`` where nothing is ahead and ``sight`` is None).
     """
     offset = nb.mean[:, :, 0, :2] - host_pos[:, None, :]  # (A, K, 2)
     dist = np.linalg.norm(offset, axis=-1)
@@ -167,6 +171,8 @@ def separation_speed_cap(
     ahead = nb.valid & (along > ahead_cos * dist * speed[:, None]) & (speed[:, None] > 0.0)
     gap = np.maximum(dist - radius[:, None] - nb.radii, 0.0)
     nearest = np.where(ahead, gap, np.inf).min(axis=1, initial=np.inf)
+    if sight is not None:
+        nearest = np.minimum(nearest, np.maximum(sight - 2.0 * radius, 0.0))
     return np.maximum(floor, np.sqrt(2.0 * braking * nearest))
 
 

@@ -19,7 +19,7 @@ from baselines.evaluation import run_episode
 from baselines.goal import GoalTracking
 from baselines.policy import Policy
 from baselines.registry import make_policy
-from baselines.shield import ShieldedPolicy, ShieldWrapper, VOShield, project_2d
+from baselines.shield import SHIELD_BRAKING_SHARE, ShieldedPolicy, ShieldWrapper, VOShield, project_2d
 from vo_env import Scenario
 from vo_env.dynamics import DoubleIntegrator
 from vo_env.geometry import choose_side, kappa, truncated_half_plane
@@ -159,9 +159,9 @@ def test_an_unsafe_proposal_is_projected_onto_the_constraint_boundary():
 
 def test_the_speed_cap_limits_closing_in_on_a_neighbour_ahead():
     """Host at 1.5 m/s behind a neighbour 0.8 m ahead moving away at 2 m/s: no VO row
-    binds, but the separation cap sqrt(2 * 2.5 * 0.6) = 1.732 m/s does; braking_share 0 passes."""
+    binds, but the separation cap sqrt(2 * 0.4 * 5 * 0.6) = 1.549 m/s does; braking_share 0 passes."""
     noise = NoiseSpec.noiseless()
-    cap = np.sqrt(2 * 0.5 * A_MAX * 0.6)
+    cap = np.sqrt(2 * SHIELD_BRAKING_SHARE * A_MAX * 0.6)
     host, nb = np.array([0.0, 0.0, 1.5, 0.0]), np.array([0.8, 0.0, 2.0, 0.0])
     u_prop = np.array([5.0, 0.0])
     free = VOShield(braking_share=0.0)
@@ -178,10 +178,38 @@ def test_the_speed_cap_limits_closing_in_on_a_neighbour_ahead():
     u = shield.filter({"agent_0": np.zeros(2)}, scene_infos([fast, [0.8, 0.0, 3.0, 0.0]]))["agent_0"]
     np.testing.assert_allclose(u, [-0.9 * A_MAX, 0.0], atol=1e-9)
     assert not shield.last_info["agent_0"]["fallback"]
-    assert shield.settings()["braking_share"] == 0.5 and "braking_share" not in free.settings()
+    assert shield.settings()["braking_share"] == 0.4 and "braking_share" not in free.settings()
     for bad in (-0.5, 2.0, float("nan")):
         with pytest.raises(ValueError, match="braking_share"):
             VOShield(braking_share=bad)
+
+
+def test_the_sight_limit_caps_an_agent_that_sees_nothing():
+    """Alone, sensing radius 2 m, radius 0.1 m: the cap is sqrt(2 * 0.4 * 5 * 1.8) = 2.683 m/s
+    per axis. Below it a proposal passes unchanged; above it the shield brakes at 90% of the
+    bound; without the sight limit nothing binds."""
+    noise = NoiseSpec.noiseless()
+    cap = np.sqrt(2 * SHIELD_BRAKING_SHARE * A_MAX * (2.0 - 0.2))
+    assert cap == pytest.approx(2.683, abs=1e-3)
+    u_prop = np.array([5.0, 0.0])
+    shield = VOShield()
+    shield.reset(fake_env(1, noise))
+    slow = np.array([0.0, 0.0, 1.0, 0.0])
+    assert shield.filter({"agent_0": u_prop}, scene_infos([slow]))["agent_0"] is u_prop
+    near = np.array([0.0, 0.0, cap - 0.1, 0.0])  # one step of 5 m/s^2 would pass the cap
+    u = shield.filter({"agent_0": u_prop}, scene_infos([near]))["agent_0"]
+    np.testing.assert_allclose(u, [0.1 / DT, 0.0], atol=1e-9)
+    fast = np.array([0.0, 0.0, 4.0, -4.0])
+    u = shield.filter({"agent_0": np.zeros(2)}, scene_infos([fast]))["agent_0"]
+    np.testing.assert_allclose(u, [-0.9 * A_MAX, 0.9 * A_MAX], atol=1e-9)
+    assert shield.last_info["agent_0"]["status"] == "projected"
+    blind = VOShield(sight_limit=False)
+    blind.reset(fake_env(1, noise))
+    assert blind.filter({"agent_0": u_prop}, scene_infos([fast]))["agent_0"] is u_prop
+    assert shield.settings()["sight_limit"] is True and "sight_limit" not in blind.settings()
+    assert "sight_limit" not in VOShield(braking_share=0.0).settings()  # no cap, no sight limit
+    with pytest.raises(ValueError, match="sight_limit"):
+        VOShield(sight_limit="yes")
 
 
 def test_project_2d_matches_cvxpy_on_random_feasible_and_infeasible_problems():

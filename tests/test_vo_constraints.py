@@ -53,6 +53,23 @@ def test_hand_worked_caps():
     assert cap([[0.15, 0.0]], [0.1], [1.0, 0.0], floor=0.3) == 0.3
 
 
+def test_sight_limit_caps_every_host_at_the_stopping_speed_of_its_sensing_range():
+    """sight 2 m, radius 0.1: sqrt(2 * 2.5 * 1.8) = 3 m/s, standing still or with nothing in
+    view; a nearer neighbour ahead still decides."""
+
+    def sighted(positions, vel, valid=None, host_radius=0.1):
+        nb = neighbours(positions, [0.1] * len(positions), valid)
+        host_vel, host_r = np.array([vel], float), np.array([host_radius])
+        speed = separation_speed_cap(np.zeros((1, 2)), host_vel, host_r, nb, 2.5, sight=2.0)
+        return float(speed[0])
+
+    assert sighted([[0.3, 0.0]], [0.0, 0.0]) == pytest.approx(3.0)  # standing still
+    assert sighted([[0.0, 1.0]], [1.0, 0.0]) == pytest.approx(3.0)  # neighbour beside, not ahead
+    assert sighted([[1.0, 0.0]], [1.0, 0.0], valid=[False]) == pytest.approx(3.0)  # empty slot
+    assert sighted([[1.0, 0.0]], [1.0, 0.0]) == pytest.approx(2.0)  # the neighbour ahead is nearer
+    assert sighted([[5.0, 0.0]], [1.0, 0.0], valid=[False], host_radius=1.5) == 0.0  # never NaN
+
+
 @settings(max_examples=60, deadline=None)
 @given(
     gap=st.floats(0.0, 5.0),
