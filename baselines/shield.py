@@ -41,7 +41,11 @@ Predictive filter (``horizon=M > 1``)
 Infeasible case (no action satisfies every row within the input bounds), handled the same way
 in both variants: the rows are softened with an exact L1 penalty, one slack per row (m/s), as in
 the VO-MPC, so the returned action violates the rows as little as possible (the total violation
-is minimised first, then the distance to the proposal) and stays inside the input box. The
+is minimised first, then the distance to the proposal) and stays inside the input box. As in
+the VO-MPC each neighbour's slacks are weighted by ``clip(slack_urgency / gap, 1, 20)``
+(:func:`~baselines.vo_constraints.urgency_weights`), so the nearest neighbours' rows are the
+last given up (ppo+shield:ppo_circle6, noise 1, seeds 0-99: circle6 7 -> 5 collisions, closest
+0.054 -> 0.150 m; movers6 8 -> 6). The
 agent reports ``fallback=True`` and the largest slack in ``slack``. Only if the solver itself
 fails (never observed) the agent brakes as hard as the bounds allow (``u = clip(-v0 / dt)``),
 also with ``fallback=True``. Non-finite proposals are replaced by that braking input before
@@ -79,12 +83,14 @@ from baselines.vo_constraints import (
     DEFAULT_RESPONSIBILITY,
     DEFAULT_SAFETY_MARGIN,
     DEFAULT_SENSING_RADIUS,
+    DEFAULT_SLACK_URGENCY,
     DEFAULT_TIME_HORIZON,
     VOConstraintBuilder,
     check_braking_share,
     feed_tracker,
     gather_neighbors,
     separation_speed_cap,
+    urgency_weights,
 )
 from vo_env.noise import NoiseSpec
 
@@ -109,18 +115,24 @@ _EYE2 = np.eye(2)
 
 
 def project_2d(
-    g: np.ndarray, h: np.ndarray, u_prop: np.ndarray, u_max: float, rho: float = DEFAULT_RHO
+    g: np.ndarray,
+    h: np.ndarray,
+    u_prop: np.ndarray,
+    u_max: float,
+    rho: float = DEFAULT_RHO,
+    weights: np.ndarray | None = None,
 ) -> tuple[np.ndarray, float, str]:
     """``argmin |u - u_prop|^2`` s.t. ``g u >= h``, ``|u| <= u_max`` per axis, softened if needed.
 
     Args:
         g: (m, 2) row normals on the input. h: (m,) right-hand sides. u_prop: (2,) proposal.
         u_max: input bound per axis. rho: L1 weight per unit of slack (units of ``h``).
+        weights: (m,) positive factors on ``rho`` per row (softened case only), or None (all 1).
 
     Returns:
         ``(u (2,), slack, status)``: status ``"projected"`` (the hard problem, solved exactly by
-        DAQP; slack 0), ``"softened"`` (infeasible: exact L1 penalty ``rho sum_c s_c``, one slack
-        per row; ``slack`` = the largest violation of the result) or ``"brake"`` (solver
+        DAQP; slack 0), ``"softened"`` (infeasible: exact L1 penalty ``rho sum_c w_c s_c``, one
+        slack per row; ``slack`` = the largest violation of the result) or ``"brake"`` (solver
         failure; ``u`` is zeros, the caller replaces it).
     """
     m = len(h)
@@ -138,7 +150,7 @@ def project_2d(
         # infeasible (or inaccurate): z = [s (m), u (2)], min 0.5 |u - u_prop|^2 + rho sum s
         hess = np.zeros((m + 2, m + 2))
         hess[m:, m:] = _EYE2
-        f = np.concatenate([np.full(m, rho), -u_prop])
+        f = np.concatenate([rho * (np.ones(m) if weights is None else weights), -u_prop])
         a = np.hstack([np.eye(m), g])
         hi = np.concatenate([np.full(m, np.inf), hi_box, np.full(m, np.inf)])
         lo = np.concatenate([np.zeros(m), lo_box, h])
@@ -183,6 +195,8 @@ class VOShield:
             policies run at up to 5.7 m/s, and a neighbour that appears at 2 m is then too
             close to avoid: ``ppo_shield_mix_pen`` on crossing8 collided in 2 of 100 episodes
             without it, 0 with it (README).
+        slack_urgency: m; the softened rows' weights ``clip(slack_urgency / gap, 1, 20)`` per
+            neighbour, as in the VO-MPC (default 0.3; 0: equal weights).
     """
 
     name = "vo-shield"
@@ -211,11 +225,15 @@ class VOShield:
         passive_accel_psd: float | None = 0.0,
         braking_share: float = SHIELD_BRAKING_SHARE,
         sight_limit: bool = True,
+        slack_urgency: float = DEFAULT_SLACK_URGENCY,
     ) -> None:
         self.braking_share = check_braking_share(braking_share)
         if not isinstance(sight_limit, (bool, np.bool_)):
             raise ValueError(f"sight_limit must be True or False, got {sight_limit!r}")
         self.sight_limit = bool(sight_limit)
+        if not np.isfinite(slack_urgency) or slack_urgency < 0:
+            raise ValueError(f"slack_urgency must be a number >= 0 m, got {slack_urgency!r}")
+        self.slack_urgency = float(slack_urgency)
         self._builder_options = dict(delta=delta, mode=mode, kappa_cov=kappa_cov, time_horizon=time_horizon,
                                      safety_margin=safety_margin, position_uncertainty=position_uncertainty,
                                      responsibility=responsibility, head_on_band=head_on_band)  # fmt: skip
@@ -260,6 +278,7 @@ class VOShield:
             **tracker_settings(self.quiet_accel_psd, self.passive_accel_psd),
             **({"braking_share": self.braking_share} if self.braking_share else {}),
             **({"sight_limit": True} if self.braking_share and self.sight_limit else {}),
+            **({"slack_urgency": self.slack_urgency} if self.slack_urgency else {}),
         }
 
     # ------------------------------------------------------------------ episode set-up
@@ -361,8 +380,10 @@ class VOShield:
         used = np.isfinite(r)
         g = self.dt * n  # rows on u: g . u >= h  (m/s)
         h = np.where(used, r - np.einsum("ard,ad->ar", n, x0[:, 2:]), -np.inf)
+        weight = self._row_weights(x0, radius, nb, g.shape[1] // self.max_neighbors)
         if self.braking_share:
             g, h, used = self._cap_rows(x0, radius, nb, g, h, used)
+            weight = np.concatenate([weight, np.ones((A, g.shape[1] - weight.shape[1]))], axis=1)
         margin = np.einsum("ard,ad->ar", g, u_c) - h
         safe = np.all(margin >= -SAFE_TOL, axis=1)
         out = u_c.copy()
@@ -372,7 +393,7 @@ class VOShield:
         for row in np.flatnonzero(~safe).tolist():
             t = time.perf_counter()
             m = used[row]
-            u, s, st = project_2d(g[row, m], h[row, m], u_c[row], self.u_max, self.rho)
+            u, s, st = project_2d(g[row, m], h[row, m], u_c[row], self.u_max, self.rho, weight[row, m])
             if st == "brake":
                 u = np.clip(-x0[row, 2:] / self.dt, -self.u_max, self.u_max)
                 s = float((h[row, m] - g[row, m] @ u).max(initial=0.0))
@@ -380,6 +401,13 @@ class VOShield:
             qp_s[row] = time.perf_counter() - t
         self.last_rows = {"hosts": hosts, "g": g, "h": h}
         return out, status, slack, qp_s
+
+    def _row_weights(self, x0, radius, nb, per_neighbor: int) -> np.ndarray:
+        """(A, K * per_neighbor) slack weights of the VO rows, neighbour-major (all 1 when off)."""
+        if not self.slack_urgency:
+            return np.ones((len(x0), self.max_neighbors * per_neighbor))
+        w = urgency_weights(x0[:, :2], radius, nb, self.slack_urgency)
+        return np.repeat(w, per_neighbor, axis=1)
 
     def _cap_rows(self, x0, radius, nb, g, h, used):
         """Append the speed cap as 4 rows per host on u (``+-v_1 <= bound`` per axis, m/s)."""
@@ -430,12 +458,14 @@ class VOShield:
             K, S = normals.shape[1], normals.shape[3]
             step = np.broadcast_to(np.arange(1, M + 1)[None, :, None], (K, M, S))
             slack_id = np.broadcast_to((np.arange(K)[:, None] * M + np.arange(M))[:, :, None], (K, M, S))
+            weight = self._row_weights(x0, radius, nb, M * S)  # scales rows: only the softened plan changes
             batch = []
             for row in rows.tolist():
                 v = nb.valid[row]
+                w = weight[row].reshape(K, M * S)[v].reshape(-1)
                 G = np.zeros((int(v.sum()) * M * S, 4))
-                G[:, 2:] = normals[row, v].reshape(-1, 2)
-                batch.append(QPData(x0=x0[row], xref=proposal[row], G=G, h=rhs[row, v].reshape(-1),
+                G[:, 2:] = normals[row, v].reshape(-1, 2) * w[:, None]
+                batch.append(QPData(x0=x0[row], xref=proposal[row], G=G, h=rhs[row, v].reshape(-1) * w,
                                     step=step[v].reshape(-1), slack=slack_id[v].reshape(-1),
                                     n_rows=len(G)))  # fmt: skip
             for row, sol in zip(rows.tolist(), self._qp.solve_batch(batch), strict=True):

@@ -41,6 +41,10 @@ DEFAULT_BRAKING_SHARE = 0.5
 #: The speed-and-separation cap never goes below this, m/s per axis (default none: circle24 at
 #: noise 4, 7 seeds that collided without a cap: 2 collide with no floor, 3 with 0.5 m/s).
 CAP_FLOOR = 0.0
+#: Softened rows are weighted by clip(SLACK_URGENCY / gap, 1, 20) (gap: estimated surface
+#: distance, m), so a problem that cannot meet every row gives up far neighbours' rows first.
+#: VO-MPC, paper4, noise 4, seeds 0-199: 3 collisions (all grazes >= 0.192 m) against 6 with 0.
+DEFAULT_SLACK_URGENCY = 0.3  # m
 #: A neighbour is "ahead" when its centre lies within 60 degrees of the host's velocity.
 AHEAD_COS = 0.5
 
@@ -132,6 +136,18 @@ def check_braking_share(value: float) -> float:
             or not (np.isfinite(value) and 0 <= value <= 1):  # fmt: skip
         raise ValueError(f"braking_share must be a number in [0, 1], got {value!r}")
     return float(value)
+
+
+def urgency_weights(host_pos: np.ndarray, radius: np.ndarray, nb: NeighborSet, urgency: float) -> np.ndarray:
+    """Slack weight of each neighbour's rows, ``clip(urgency / gap, 1, 20)`` (A, K).
+
+    ``gap`` is the estimated surface distance (m, floored at 1 mm) from each host (A, 2 positions;
+    (A,) radii) to each neighbour slot now. Shared by the VO-MPC and the shield: when the rows
+    cannot all be met, violating a near neighbour's row costs up to 20 times more than a far one's.
+    """
+    d = np.linalg.norm(nb.mean[:, :, 0, :2] - host_pos[:, None, :], axis=-1)
+    gap = np.maximum(d - radius[:, None] - nb.radii, 1e-3)
+    return np.clip(urgency / gap, 1.0, 20.0)
 
 
 def separation_speed_cap(

@@ -47,19 +47,17 @@ from baselines.vo_constraints import (
     DEFAULT_RESPONSIBILITY,
     DEFAULT_SAFETY_MARGIN,
     DEFAULT_SENSING_RADIUS,
+    DEFAULT_SLACK_URGENCY,
     DEFAULT_TIME_HORIZON,
     VOConstraintBuilder,
     check_braking_share,
     feed_tracker,
     gather_neighbors,
     separation_speed_cap,
+    urgency_weights,
 )
 from vo_env.noise import NoiseSpec
 
-#: Row weights of the softened problem: a neighbour whose estimated surface gap is g metres gets
-#: weight clip(0.3 / g, 1, 20), so the L1 penalty gives up far neighbours' constraints first.
-#: paper4, noise 4, seeds 0-199: 3 collisions (all grazes >= 0.192 m) against 6 with 0 (README).
-DEFAULT_SLACK_URGENCY = 0.3  # m
 #: DAQP settings of the softened phase (zero Hessian on the slacks): a fixed proximal weight of 1
 #: solves it ~10x faster than the automatic default, to ~1e-5 in u. It can stall (once in 30,000
 #: agent-steps of paper4); after 2000 iterations the solve is retried with the automatic weight.
@@ -401,9 +399,7 @@ class VOMPC(MPCBase):
         if self.slack_urgency > 0:
             # scale each neighbour's rows by its urgency: a softened problem then gives up the
             # constraints of far neighbours before those of near ones (its slack costs more)
-            d = np.linalg.norm(nb.mean[:, :, 0, :2] - host[:, None, 0, :2], axis=-1)
-            gap = np.maximum(d - radius[:, None] - nb.radii, 1e-3)
-            w = np.clip(self.slack_urgency / gap, 1.0, 20.0)
+            w = urgency_weights(host[:, 0, :2], radius, nb, self.slack_urgency)
             self._row_weights = w
             G[..., 2:] *= w[:, :, None, None, None]
             rhs = rhs * w[:, :, None, None]

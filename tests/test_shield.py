@@ -212,6 +212,23 @@ def test_the_sight_limit_caps_an_agent_that_sees_nothing():
         VOShield(sight_limit="yes")
 
 
+def test_softened_projection_meets_the_heavier_row_first():
+    """Rows u_x >= 1 and -u_x >= 1 cannot both hold; every u_x in [-1, 1] violates them by 2 in
+    total. Unweighted the tie goes to the proposal (u_x = 0.2); with the near neighbour's row
+    weighted 20, it is met exactly and the far one takes the whole violation (2 m/s)."""
+    g, h, u_prop = np.array([[1.0, 0.0], [-1.0, 0.0]]), np.array([1.0, 1.0]), np.array([0.2, 0.3])
+    u, s, status = project_2d(g, h, u_prop, A_MAX)
+    assert status == "softened" and u == pytest.approx([0.2, 0.3], abs=1e-5)
+    assert s == pytest.approx(1.2, abs=1e-5)
+    u, s, status = project_2d(g, h, u_prop, A_MAX, weights=np.array([20.0, 1.0]))
+    assert status == "softened" and u == pytest.approx([1.0, 0.3], abs=1e-6) and s == pytest.approx(2.0)
+    assert VOShield().settings()["slack_urgency"] == 0.3 and "slack_urgency" not in VOShield(
+        slack_urgency=0.0).settings()  # fmt: skip
+    for bad in (-1.0, float("nan")):
+        with pytest.raises(ValueError, match="slack_urgency"):
+            VOShield(slack_urgency=bad)
+
+
 def test_project_2d_matches_cvxpy_on_random_feasible_and_infeasible_problems():
     rng = np.random.default_rng(7)
     seen = {"projected": 0, "softened": 0}
