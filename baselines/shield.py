@@ -84,7 +84,6 @@ from baselines.vo_constraints import (
     DEFAULT_SAFETY_MARGIN,
     DEFAULT_SENSING_RADIUS,
     DEFAULT_SLACK_URGENCY,
-    DEFAULT_TIME_HORIZON,
     VOConstraintBuilder,
     check_braking_share,
     feed_tracker,
@@ -107,6 +106,10 @@ __all__ = ["ShieldWrapper", "ShieldedPolicy", "VOShield", "project_2d"]
 #: models, noise 1, seeds 0-99 per scene, README): 0.4 gave 0 collisions in 300 episodes for the
 #: shield-trained model, 0.5 gave 3.
 SHIELD_BRAKING_SHARE = 0.4
+#: The shield's cone truncation, s (the VO-MPC's is 0.5): a one-step filter has no horizon of
+#: its own to see a collision coming, so its cones reach further ahead. Every shield figure in
+#: the README was measured with 1 s.
+SHIELD_TIME_HORIZON = 1.0
 #: A proposal is safe when every row holds to this tolerance (m/s).
 SAFE_TOL = 1e-9
 #: A QP solution counts as satisfying a row to this tolerance (m/s), else it is softened.
@@ -206,7 +209,7 @@ class VOShield:
         delta: float = 0.1,
         mode: str = "one-sided",
         kappa_cov: str = "relative",
-        time_horizon: float = DEFAULT_TIME_HORIZON,
+        time_horizon: float = SHIELD_TIME_HORIZON,
         safety_margin: float = DEFAULT_SAFETY_MARGIN,
         position_uncertainty: bool = True,
         responsibility: float = DEFAULT_RESPONSIBILITY,

@@ -27,7 +27,12 @@ _FAR = 1e6  # padding slots sit this far away (never constraining)
 
 #: The settings the VO-MPC and the shield default to (chosen by measurement on paper4, see the
 #: README); one place, so the shield always filters with the planner's constraints.
-DEFAULT_TIME_HORIZON = 1.0  # s
+#: The VO-MPC's cone truncation, s. 1 s before the speed cap; with the cap, 0.5 s measured better
+#: at noise 4 (100 seeds each, collisions 1 s -> 0.5 s: circle24 2 -> 0, paper4 1 -> 0, mixed-radii
+#: 1 -> 0, movers6 2 -> 1; crossing8 goal rate 0.76 -> 1.00): with 1 s, kappa (about 0.5 m/s at
+#: noise 4) exceeds the truncation's (d - r) / tau between agents resting 0.8 m apart, so they
+#: cannot stand still at their goals. The shield keeps 1 s (shield.SHIELD_TIME_HORIZON).
+DEFAULT_TIME_HORIZON = 0.5  # s
 DEFAULT_SAFETY_MARGIN = 0.05  # m
 DEFAULT_RESPONSIBILITY = 0.5
 DEFAULT_SENSING_RADIUS = 2.0  # m

@@ -319,7 +319,7 @@ class VOMPC(MPCBase):
         delta: risk level per neighbour, step and half-plane, in (0, 1) (paper: 0.1).
         mode: ``"one-sided"`` (default) or ``"paper"``.
         kappa_cov: ``"relative"`` (default) or ``"paper"``.
-        time_horizon: cones truncated at this many seconds (default 1 s; ``inf``: the paper's cone).
+        time_horizon: cones truncated at this many seconds (default 0.5 s; ``inf``: the paper's cone).
         safety_margin: added to r_i + r_j in the cones, m (default 0.05).
         position_uncertainty: inflate r_i + r_j by the position-error quantile (default on).
         responsibility: share of the avoidance taken toward agents that also avoid (default 0.5,
