@@ -107,8 +107,9 @@ __all__ = ["ShieldWrapper", "ShieldedPolicy", "VOShield", "project_2d"]
 #: shield-trained model, 0.5 gave 3.
 SHIELD_BRAKING_SHARE = 0.4
 #: The shield's cone truncation, s (the VO-MPC's is 0.5): a one-step filter has no horizon of
-#: its own to see a collision coming, so its cones reach further ahead. Every shield figure in
-#: the README was measured with 1 s.
+#: its own to see a collision coming, so its cones reach further ahead. Measured with 0.5 s
+#: (noise 1, seeds 0-99, circle6 / crossing8 / movers6): goal+shield touched a mover once (0 with
+#: 1 s), while ppo_circle6 behind the shield collided less (3 / 0 / 5 against 5 / 0 / 6).
 SHIELD_TIME_HORIZON = 1.0
 #: A proposal is safe when every row holds to this tolerance (m/s).
 SAFE_TOL = 1e-9
