@@ -86,6 +86,7 @@ from baselines.vo_constraints import (
     DEFAULT_SLACK_URGENCY,
     VOConstraintBuilder,
     check_braking_share,
+    check_slack_urgency,
     feed_tracker,
     gather_neighbors,
     separation_speed_cap,
@@ -235,9 +236,7 @@ class VOShield:
         if not isinstance(sight_limit, (bool, np.bool_)):
             raise ValueError(f"sight_limit must be True or False, got {sight_limit!r}")
         self.sight_limit = bool(sight_limit)
-        if not np.isfinite(slack_urgency) or slack_urgency < 0:
-            raise ValueError(f"slack_urgency must be a number >= 0 m, got {slack_urgency!r}")
-        self.slack_urgency = float(slack_urgency)
+        self.slack_urgency = check_slack_urgency(slack_urgency)
         self._builder_options = dict(delta=delta, mode=mode, kappa_cov=kappa_cov, time_horizon=time_horizon,
                                      safety_margin=safety_margin, position_uncertainty=position_uncertainty,
                                      responsibility=responsibility, head_on_band=head_on_band)  # fmt: skip
@@ -384,17 +383,20 @@ class VOShield:
         used = np.isfinite(r)
         g = self.dt * n  # rows on u: g . u >= h  (m/s)
         h = np.where(used, r - np.einsum("ard,ad->ar", n, x0[:, 2:]), -np.inf)
-        weight = self._row_weights(x0, radius, nb, g.shape[1] // self.max_neighbors)
+        n_vo = g.shape[1]  # VO rows per host; the cap rows (if any) follow them
         if self.braking_share:
             g, h, used = self._cap_rows(x0, radius, nb, g, h, used)
-            weight = np.concatenate([weight, np.ones((A, g.shape[1] - weight.shape[1]))], axis=1)
         margin = np.einsum("ard,ad->ar", g, u_c) - h
         safe = np.all(margin >= -SAFE_TOL, axis=1)
         out = u_c.copy()
         status = ["pass"] * A
         slack = np.zeros(A)
         qp_s = np.zeros(A)
-        for row in np.flatnonzero(~safe).tolist():
+        unsafe = np.flatnonzero(~safe)
+        if len(unsafe):  # slack weights: VO rows by urgency, cap rows 1
+            weight = np.ones(g.shape[:2])
+            weight[:, :n_vo] = self._row_weights(x0, radius, nb, n_vo // self.max_neighbors)
+        for row in unsafe.tolist():
             t = time.perf_counter()
             m = used[row]
             u, s, st = project_2d(g[row, m], h[row, m], u_c[row], self.u_max, self.rho, weight[row, m])

@@ -25,8 +25,9 @@ MODES = ("one-sided", "paper")
 KAPPA_COVS = ("relative", "paper")
 _FAR = 1e6  # padding slots sit this far away (never constraining)
 
-#: The settings the VO-MPC and the shield default to (chosen by measurement on paper4, see the
-#: README); one place, so the shield always filters with the planner's constraints.
+#: The settings the VO-MPC and the shield default to (chosen by measurement, see the README); one
+#: place, so the shield filters with the planner's constraints. The shield sets its own cone
+#: truncation and braking share (shield.SHIELD_TIME_HORIZON, shield.SHIELD_BRAKING_SHARE).
 #: The VO-MPC's cone truncation, s. 1 s before the speed cap; with the cap, 0.5 s measured better
 #: at noise 4 (100 seeds each, collisions 1 s -> 0.5 s: circle24 2 -> 0, paper4 1 -> 0, mixed-radii
 #: 1 -> 0, movers6 2 -> 1; crossing8 goal rate 0.76 -> 1.00): with 1 s, kappa (about 0.5 m/s at
@@ -140,6 +141,13 @@ def check_braking_share(value: float) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)) \
             or not (np.isfinite(value) and 0 <= value <= 1):  # fmt: skip
         raise ValueError(f"braking_share must be a number in [0, 1], got {value!r}")
+    return float(value)
+
+
+def check_slack_urgency(value: float) -> float:
+    """``slack_urgency`` of the VO-MPC and the shield: a number of metres >= 0 (0: equal weights)."""
+    if not np.isfinite(value) or value < 0:
+        raise ValueError(f"slack_urgency must be a number >= 0 m, got {value!r}")
     return float(value)
 
 

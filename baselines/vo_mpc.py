@@ -51,6 +51,7 @@ from baselines.vo_constraints import (
     DEFAULT_TIME_HORIZON,
     VOConstraintBuilder,
     check_braking_share,
+    check_slack_urgency,
     feed_tracker,
     gather_neighbors,
     separation_speed_cap,
@@ -358,9 +359,7 @@ class VOMPC(MPCBase):
         braking_share: float = DEFAULT_BRAKING_SHARE,
         **kwargs: Any,
     ) -> None:
-        if not np.isfinite(slack_urgency) or slack_urgency < 0:
-            raise ValueError(f"slack_urgency must be a number >= 0 m, got {slack_urgency!r}")
-        self.slack_urgency = float(slack_urgency)
+        self.slack_urgency = check_slack_urgency(slack_urgency)
         self.braking_share = check_braking_share(braking_share)
         self._builder_options = dict(delta=delta, mode=mode, kappa_cov=kappa_cov, time_horizon=time_horizon,
                                      safety_margin=safety_margin, position_uncertainty=position_uncertainty,

@@ -3,14 +3,14 @@
 
 Policies (default): ``goal``, ``goal+shield``, ``ppo:MODEL``, ``ppo+shield:MODEL`` (trained
 without the shield), ``ppo:SHIELD_MODEL`` and ``ppo+shield:SHIELD_MODEL`` (trained with the
-shield in the loop on all three scenes, default ``models/ppo_shield_mix_pen.zip``, when the
-file exists), ``vo-mpc``, ``orca``;
-scenarios: the 6-agent circle, an 8-agent crossing and a 6-agent swap crossed by 3
-non-cooperative movers, at noise 1. Writes under ``--out`` (default ``results/compare/``) a
-markdown report with the table (success rate with its 95% interval, goal rate, mean time to
-goal, intervention rate, compute time per agent-step) and a plot of one shielded episode with
-the shield's interventions marked. Resumable like ``scripts/reproduce_paper.py``: every
-finished episode is appended to ``cells/<cell>.jsonl`` and skipped on the next run.
+shield in the loop on all three scenes, default ``models/ppo_shield_mix_pen.zip``, when the file
+exists), ``vo-mpc``, ``orca``; scenarios: the 6-agent circle, an 8-agent crossing and a 6-agent
+swap crossed by 3 non-cooperative movers, at noise 1. Writes under ``--out`` (default
+``results/compare/``) a markdown report with the table (success rate with its 95% interval, goal
+rate, mean time to goal, intervention rate, compute time per agent-step) and a plot of one
+shielded episode with the shield's interventions marked. Resumable like
+``scripts/reproduce_paper.py``: every finished episode is appended to ``cells/<cell>.jsonl`` and
+skipped on the next run.
 
 Examples::
 
