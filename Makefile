@@ -13,10 +13,15 @@ WHEELS  := $(wildcard /opt/wheels)
 PIP     := $(PY) -m pip install --disable-pip-version-check $(if $(WHEELS),--find-links $(WHEELS))
 PYTEST_WORKERS ?= 2
 RUN_POLICY ?= vo-mpc
+# DAQP (the planner's QP solver) rebuilt from its source release for this CPU: its generic PyPI
+# wheel solves the VO-MPC's softened QPs about 2x slower (README, Speed). NATIVE_DAQP=0 keeps
+# the wheel; a failed build keeps it too, with a warning. The venv is not portable to other CPUs.
+NATIVE_DAQP ?= 1
+DAQP_STAMP := $(VENV)/.daqp-native
 
 .PHONY: run test lint bench reproduce compare clean venv
 
-venv: $(STAMP)
+venv: $(DAQP_STAMP)
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || python3 -m venv $(VENV)
@@ -25,19 +30,27 @@ $(STAMP): pyproject.toml
 	$(PIP) -e ".[all]"
 	touch $@
 
-run: $(STAMP)
+$(DAQP_STAMP): $(STAMP)
+ifeq ($(NATIVE_DAQP),1)
+	CFLAGS="-O3 -march=native" $(PIP) --no-deps --force-reinstall --no-binary daqp \
+		"daqp==$$($(PY) -c 'import importlib.metadata as m; print(m.version("daqp"))')" \
+		|| echo "warning: building DAQP for this CPU failed; the generic wheel stays"
+endif
+	touch $@
+
+run: $(DAQP_STAMP)
 	$(PY) scripts/run.py --policy $(RUN_POLICY) --scenario paper4 --out results/main
 
-test: $(STAMP)
+test: $(DAQP_STAMP)
 	$(PY) -m pytest -n $(PYTEST_WORKERS) tests
 
-lint: $(STAMP)
+lint: $(DAQP_STAMP)
 	$(VENV)/bin/ruff check .
 
-bench: $(STAMP)
+bench: $(DAQP_STAMP)
 	$(PY) scripts/benchmark.py all
 
-reproduce: $(STAMP)
+reproduce: $(DAQP_STAMP)
 	$(PY) scripts/reproduce_paper.py --workers 2
 
 clean:

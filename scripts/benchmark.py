@@ -44,7 +44,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from baselines.policy import Policy
 from vo_env.files import atomic_write_json
-from vo_env.provenance import cpu_model
+from vo_env.provenance import cpu_model, daqp_build
 
 DEFAULT_DIR = Path("results/benchmarks")
 
@@ -122,6 +122,8 @@ def machine_info() -> dict[str, Any]:
     for module in ("scipy", "pettingzoo", "mpe2"):
         info[module] = _version(module)
     info["vo_env"] = _version("vo_env")
+    info["daqp"] = _version("daqp")
+    info["daqp_build"] = daqp_build()
     return info
 
 
@@ -139,7 +141,7 @@ def header(name: str, date: str, machine: dict[str, Any]) -> str:
         f"## benchmark `{name}` ({date})\n\n"
         f"{machine['cpu']}, {machine['cores']} cores ({machine['cores_usable']} usable), "
         f"Python {machine['python']}, NumPy {machine['numpy']}, PettingZoo {machine['pettingzoo']}, "
-        f"MPE2 {machine['mpe2']}"
+        f"MPE2 {machine['mpe2']}, DAQP {machine.get('daqp')} ({machine.get('daqp_build')})"
     )
 
 

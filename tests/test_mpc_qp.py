@@ -377,18 +377,34 @@ def test_speed_cap_below_current_speed_relaxes_to_braking(dense: DenseTrackingQP
     assert a.x[-1, 2] == pytest.approx(0.5, abs=1e-6)
 
 
-def test_a_stalled_soft_solve_is_retried_with_the_automatic_proximal_weight(dyn: DoubleIntegrator):
+def test_a_stalled_soft_solve_is_retried_with_the_automatic_proximal_weight(
+    monkeypatch, dyn: DoubleIntegrator
+):
     """A softened problem captured from the VO-MPC (paper4, noise 0.25, seed 43, step 116: 8
-    neighbours, 200 rows, a speed cap) on which DAQP with the fixed proximal weight stalls; the
-    retry solves it and agrees with the CVXPY reference."""
+    neighbours, 200 rows, a speed cap) on which DAQP's generic PyPI wheel stalled with the fixed
+    proximal weight (a build for the CPU at hand solves it: the stall depends on rounding). The
+    stall is injected here, so the test does not depend on how DAQP was compiled: the retry with
+    the automatic weight solves the problem and agrees with the CVXPY reference."""
     from baselines.vo_mpc import SOFT_DAQP_OPTIONS
 
     raw = np.load(Path(__file__).parent / "data" / "stalled_soft_qp.npz")
     data = QPData(**{k: raw[k] for k in ("x0", "xref", "G", "h", "step", "slack", "u_warm")},
                   n_rows=int(raw["n_rows"]), v_cap=float(raw["v_cap"]))  # fmt: skip
     qp = DenseTrackingQP(dyn, max_slacks=72, max_rows=200, soft_solver_options=SOFT_DAQP_OPTIONS)
+    calls: list[float] = []
+    real_solve = mq.daqp.solve
+
+    def stalling_solve(*args, **kwargs):
+        calls.append(kwargs.get("eps_prox", -1.0))
+        if kwargs.get("eps_prox") == SOFT_DAQP_OPTIONS["eps_prox"]:  # the fixed weight stalls
+            z, fval, _flag, info = real_solve(*args, **{**kwargs, "iter_limit": 1})
+            return z, fval, -4, info
+        return real_solve(*args, **kwargs)
+
+    monkeypatch.setattr(mq.daqp, "solve", stalling_solve)
     sol = qp.solve(data)
-    assert sol.ok and sol.iterations > SOFT_DAQP_OPTIONS["iter_limit"]  # the first try stalled
+    assert calls[-2:] == [SOFT_DAQP_OPTIONS["eps_prox"], -1.0]  # stalled, then retried
+    assert sol.ok and sol.status == "optimal"
     ref = CvxpyTrackingQP(dyn, max_slacks=72, max_rows=200, slack_layout=(9, 8)).solve(data)
     np.testing.assert_allclose(sol.u, ref.u, atol=1e-4)
     np.testing.assert_allclose(sol.slack, ref.slack, atol=1e-5)
