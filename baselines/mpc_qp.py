@@ -325,8 +325,8 @@ class _Assembly:
     const: np.ndarray  # (na,) constant tracking cost
     lo_fix: np.ndarray  # (na, N nu + N nv) bounds of the fixed rows (input box, velocity box)
     hi_fix: np.ndarray
-    gg: np.ndarray  # (m, N nu) whitened constraint rows
-    rhs: np.ndarray  # (m,) their lower bounds
+    comps: np.ndarray  # state components with a nonzero normal in some row
+    rhs: np.ndarray  # (m,) lower bounds of the constraint rows
     offsets: np.ndarray  # (na + 1,) row ranges per instance
 
 
@@ -595,8 +595,8 @@ class DenseTrackingQP(_TrackingQPBase):
         offsets = np.zeros(na + 1, dtype=np.int64)
         np.cumsum(m_each, out=offsets[1:])
         m_tot = int(offsets[-1])
-        gg = np.zeros((m_tot, nu_n))
         rhs = np.zeros(m_tot)
+        comps = np.zeros(0, dtype=np.int64)
         if m_tot:
             if na == 1:
                 g, h, k = c0.G, c0.h, c0.step - 1
@@ -607,17 +607,36 @@ class DenseTrackingQP(_TrackingQPBase):
                 k = np.concatenate([c.step for c in checked]) - 1
                 agent = np.repeat(np.arange(na), m_each)
                 xfree = free.reshape(na, n, nx)[agent, k]  # (m_tot, nx)
-            for i in np.flatnonzero(g.any(axis=0)):  # a loop over state components, not rows
-                term = np.take(self._gt[i], k, axis=0)
-                term *= g[:, i, None]
-                gg += term
+            comps = np.flatnonzero(g.any(axis=0))
             rhs = h - np.einsum("ci,ci->c", g, xfree)
-        return _Assembly(ft, const, lo_fix, hi_fix, gg, rhs, offsets)
+        return _Assembly(ft, const, lo_fix, hi_fix, comps, rhs, offsets)
 
-    def _system(self, asm: _Assembly, i: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Rows ``A`` and bounds ``lo <= A w <= hi`` of instance ``i`` (copies, no arithmetic)."""
+    def _system(
+        self, asm: _Assembly, c: _Checked, i: int
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Rows ``A`` and bounds ``lo <= A w <= hi`` of instance ``i``.
+
+        The rows ``g_c Gam_{k_c} Rc^-1`` are formed per instance, one state component at a time,
+        straight into ``A`` below the constant rows: each instance's block stays in cache (one
+        pass over every instance's rows at once is memory-bound at 100 agents).
+        """
         o0, o1 = asm.offsets[i], asm.offsets[i + 1]
-        a = np.concatenate((self._a_fixed, asm.gg[o0:o1]))
+        nfix = self._n_fixed
+        a = np.empty((nfix + o1 - o0, self.n_u))
+        a[:nfix] = self._a_fixed
+        if o1 > o0:
+            rows = a[nfix:]
+            k = c.step - 1
+            for n_comp, j in enumerate(asm.comps.tolist()):  # state components, not rows
+                if n_comp == 0:
+                    np.take(self._gt[j], k, axis=0, out=rows)
+                    rows *= c.G[:, j, None]
+                else:
+                    term = np.take(self._gt[j], k, axis=0)
+                    term *= c.G[:, j, None]
+                    rows += term
+            if not asm.comps.size:
+                rows[:] = 0.0
         lo = np.concatenate((asm.lo_fix[i], asm.rhs[o0:o1]))
         hi = np.concatenate((asm.hi_fix[i], self._inf[: o1 - o0]))
         return a, lo, hi
@@ -735,7 +754,7 @@ class DenseTrackingQP(_TrackingQPBase):
             ft = asm.ft[i]
             w, s, status, iters = None, np.zeros(self.max_slacks), "failed", None
             try:
-                w, s, status, iters = self._solve_one(c, ft, *self._system(asm, i))
+                w, s, status, iters = self._solve_one(c, ft, *self._system(asm, c, i))
             except Exception as exc:  # never raise from inside the solver
                 w, status = None, f"failed: {type(exc).__name__}"
             if w is None or not (np.all(np.isfinite(w)) and np.all(np.isfinite(s))):

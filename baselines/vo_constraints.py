@@ -122,7 +122,9 @@ def gather_neighbors(
     if len(order):
         m0, c0 = means[order], covs[order]
         mean[r_sorted, rank] = np.einsum("kab,jb->jka", Fk, m0)
-        cov[r_sorted, rank] = (Fk @ c0[:, None]) @ Fk.transpose(0, 2, 1) + Qk
+        # F c F' for every (neighbour, step) as one matrix product on vec(c): (M, 16) @ (16, N1 16)
+        kron = np.einsum("kia,kjb->kijab", Fk, Fk).reshape(N1 * 16, 16)
+        cov[r_sorted, rank] = (c0.reshape(-1, 16) @ kron.T).reshape(-1, N1, 4, 4) + Qk
     # park empty slots far away so the geometry stays finite and never binds
     mean[~valid, :, 0] = host_pos[np.nonzero(~valid)[0], 0, None] + _FAR
     safe = np.where(valid, ids, 0)
