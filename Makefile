@@ -53,5 +53,8 @@ bench: $(DAQP_STAMP)
 reproduce: $(DAQP_STAMP)
 	$(PY) scripts/reproduce_paper.py --workers 2
 
+compare: $(DAQP_STAMP)
+	$(PY) scripts/compare.py --workers 2
+
 clean:
 	rm -rf $(VENV) results .pytest_cache .hypothesis

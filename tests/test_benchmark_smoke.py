@@ -119,6 +119,12 @@ def test_planner_benchmark_json(planner_result):
     by_name = {t["name"]: t for t in planner_result["targets"]}
     assert by_name["paper4 fast path"]["met"] is not None
     assert by_name["circle200 memory"]["met"] is None  # not run at these sizes
+    # the figures say which DAQP build produced them (wheel tag of the installed distribution)
+    from importlib.metadata import distribution
+
+    wheel = distribution("daqp").read_text("WHEEL")
+    assert planner_result["machine"]["daqp_build"] in wheel
+    assert planner_result["machine"]["daqp_build"].startswith("cp3")
 
 
 # ---------------------------------------------------------------------------- shield
