@@ -422,17 +422,31 @@ def call_stats(seconds: list[float], live: list[int]) -> dict[str, Any]:
     }
 
 
+#: BLAS thread counts of the timed child processes, unless the caller's environment sets them:
+#: the speed targets are for one core, and OpenBLAS's second thread on the small products of
+#: the planner costs more than it gives (circle100, one episode: median team step 55.7 ms with
+#: one thread, 62.1 ms with two, using 2x the CPU time).
+ONE_THREAD_ENV = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+
+
 def run_in_fresh_process(func: Callable[..., dict[str, Any]], *args: Any) -> dict[str, Any]:
-    """``func(*args)`` in a freshly spawned Python process (so its peak RSS is its own).
+    """``func(*args)`` in a freshly spawned Python process (so its peak RSS is its own), with
+    single-threaded BLAS (:data:`ONE_THREAD_ENV`) unless the environment already sets it.
 
     A child that dies (e.g. a segmentation fault) gives ``{"error": ...}`` instead of raising.
     """
     ctx = mp.get_context("spawn")
+    saved = {k: os.environ.get(k) for k in ONE_THREAD_ENV}
+    os.environ.update({k: v for k, v in ONE_THREAD_ENV.items() if saved[k] is None})
     try:
         with ProcessPoolExecutor(max_workers=1, mp_context=ctx) as pool:
             return pool.submit(func, *args).result()
     except BrokenProcessPool as exc:
         return {"error": f"worker process died: {exc!r}"}
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
 
 
 def peak_rss_mib() -> float:
@@ -694,7 +708,8 @@ def planner_benchmark(args: argparse.Namespace) -> BenchResult:
     notes = [
         f'`make_policy("vo-mpc")` (solver="dense", horizon {horizon}) on `paper4` and circle swaps, noise 1, '
         f"{args.episodes} episode(s) per configuration from seed {args.seed} ({cut}), each in a fresh "
-        "process. ms/agent-step = `policy.act` wall time / live agents; team step = one `policy.act` call. "
+        "process with single-threaded BLAS (one core). ms/agent-step = `policy.act` wall time / live "
+        "agents; team step = one `policy.act` call. "
         f'CVXPY (`solver="cvxpy"`): the first {args.cvxpy_steps} steps of seed {args.seed}, circles up to '
         f"N = {args.cvxpy_max_agents}; CVXPY / fast compares medians over the same steps of the same seed "
         "(the fast path's first steps, not its whole episode). Peak RSS: `ru_maxrss` of the fast path's "
@@ -1021,6 +1036,11 @@ def sweep_benchmark(args: argparse.Namespace) -> BenchResult:
 
 
 def run_benchmark(bench: Benchmark, args: argparse.Namespace, out: Path | None) -> Path:
+    path = Path(out) if out is not None else DEFAULT_DIR / f"{bench.name}.json"
+    if path.is_dir():  # a directory: the benchmark's default file name inside it
+        path = path / f"{bench.name}.json"
+    if not path.parent.is_dir():  # checked before a long run, not after it
+        raise SystemExit(f"--out: directory {path.parent} does not exist")
     date = _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
     machine = machine_info()
     print(header(bench.name, date, machine) + "\n", flush=True)
@@ -1028,7 +1048,6 @@ def run_benchmark(bench: Benchmark, args: argparse.Namespace, out: Path | None) 
     print(result.table)
     for note in result.notes:
         print(f"\n{note}")
-    path = Path(out) if out is not None else DEFAULT_DIR / f"{bench.name}.json"
     payload = {
         "benchmark": bench.name,
         "date": date,
@@ -1054,7 +1073,8 @@ def build_parser() -> argparse.ArgumentParser:
             "--out",
             type=Path,
             default=None,
-            help=f"JSON output file (default {DEFAULT_DIR}/{bench.name}.json)",
+            help=f"JSON output file, or a directory for {bench.name}.json in it "
+            f"(default {DEFAULT_DIR}/{bench.name}.json)",
         )
     sp = sub.add_parser("all", help="run every registered benchmark with its default options")
     sp.add_argument("--out-dir", type=Path, default=DEFAULT_DIR, help="directory of the JSON files")
