@@ -1035,12 +1035,14 @@ def sweep_benchmark(args: argparse.Namespace) -> BenchResult:
 # Command line
 
 
-def run_benchmark(bench: Benchmark, args: argparse.Namespace, out: Path | None) -> Path:
+def run_benchmark(bench: Benchmark, args: argparse.Namespace, out: str | Path | None) -> Path:
     path = Path(out) if out is not None else DEFAULT_DIR / f"{bench.name}.json"
-    if path.is_dir():  # a directory: the benchmark's default file name inside it
+    if path.is_dir() or str(out).endswith(("/", os.sep)):  # a directory: the default name in it
         path = path / f"{bench.name}.json"
-    if not path.parent.is_dir():  # checked before a long run, not after it
-        raise SystemExit(f"--out: directory {path.parent} does not exist")
+    try:  # before a long run, not after it
+        path.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise SystemExit(f"--out: cannot create directory {path.parent}: {exc}") from None
     date = _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
     machine = machine_info()
     print(header(bench.name, date, machine) + "\n", flush=True)
@@ -1071,7 +1073,7 @@ def build_parser() -> argparse.ArgumentParser:
             sp.add_argument(*a.flags, **a.kwargs)
         sp.add_argument(
             "--out",
-            type=Path,
+            type=str,
             default=None,
             help=f"JSON output file, or a directory for {bench.name}.json in it "
             f"(default {DEFAULT_DIR}/{bench.name}.json)",

@@ -197,3 +197,35 @@ def test_all_builds_default_arguments_of_every_benchmark(monkeypatch):
         args = module.default_args(bench)
         assert vars(args)
     assert module.default_args(module.BENCHMARKS["planner"]).sizes == [50, 100, 200]
+
+
+def _load_script(monkeypatch):
+    spec = importlib.util.spec_from_file_location("benchmark_script", SCRIPT)
+    module = importlib.util.module_from_spec(spec)
+    monkeypatch.setitem(sys.modules, spec.name, module)
+    monkeypatch.setattr(sys, "path", list(sys.path))
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_out_may_name_a_directory_and_a_bad_one_fails_before_the_run(monkeypatch, tmp_path):
+    """``--out DIR`` (existing, or ending in a slash) writes DIR/<name>.json; an --out whose
+    directory cannot be created stops before the benchmark runs (not after a long run)."""
+    module = _load_script(monkeypatch)
+    calls = []
+
+    def quick(args):
+        calls.append(args)
+        return module.BenchResult(data={"rows": []}, table="| t |")
+
+    bench = module.Benchmark("quick", "a test benchmark", quick, ())
+    assert module.run_benchmark(bench, None, tmp_path) == tmp_path / "quick.json"
+    assert json.loads((tmp_path / "quick.json").read_text())["benchmark"] == "quick"
+    fresh = f"{tmp_path / 'new'}/"
+    assert module.run_benchmark(bench, None, fresh) == tmp_path / "new" / "quick.json"
+    assert module.run_benchmark(bench, None, str(tmp_path / "f.json")) == tmp_path / "f.json"
+    blocker = tmp_path / "a_file"
+    blocker.write_text("")
+    with pytest.raises(SystemExit, match="cannot create directory"):
+        module.run_benchmark(bench, None, str(blocker / "sub" / "x.json"))
+    assert len(calls) == 3  # the bad --out never ran the benchmark
