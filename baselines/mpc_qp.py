@@ -232,6 +232,13 @@ class _Checked:
     v_cap: float | None  # m/s per axis
 
 
+def _all_finite(arr: np.ndarray) -> bool:
+    """True when every entry of the float array is finite: a finite sum proves it (any inf or
+    NaN entry makes the sum inf or NaN), and only a non-finite sum (which a huge finite array can
+    also give) is checked entry by entry. One reduction instead of two on the common path."""
+    return math.isfinite(float(arr.sum())) or bool(np.isfinite(arr).all())
+
+
 def _cap_of(c: _Checked) -> float:
     """The instance's speed cap, m/s (``inf`` when it has none)."""
     return math.inf if c.v_cap is None else c.v_cap
@@ -382,13 +389,13 @@ class _TrackingQPBase:
         x0 = np.asarray(data.x0, dtype=float)
         if x0.shape != (nx,):
             raise ValueError(f"x0 must have shape ({nx},), got {x0.shape}")
-        if not np.isfinite(x0).all():
+        if not _all_finite(x0):
             raise ValueError("x0 must be finite")
         xref = np.asarray(data.xref, dtype=float)
         if xref.shape != (n + 1, nx):
             raise ValueError(f"xref must have shape ({n + 1}, {nx}), got {xref.shape}")
         xref = xref[1:]
-        if not np.isfinite(xref).all():
+        if not _all_finite(xref):
             raise ValueError("xref must be finite")
         g = np.asarray(data.G, dtype=float)
         if g.ndim != 2 or g.shape[1] != nx:
@@ -407,9 +414,9 @@ class _TrackingQPBase:
             if np.shape(arr) != (c,):
                 raise ValueError(f"{name} must have shape ({c},) like G, got {np.shape(arr)}")
         g, h = g[:m], h[:m]
-        if not np.isfinite(g).all():
+        if not _all_finite(g):
             raise ValueError("G must be finite in the used rows")
-        if not np.isfinite(h).all():
+        if not _all_finite(h):
             raise ValueError("h must be finite in the used rows")
         step = _int_field(data.step, "step", m, 1, n)
         if m and self.max_slacks == 0:
@@ -420,7 +427,7 @@ class _TrackingQPBase:
             u_warm = np.asarray(u_warm, dtype=float)
             if u_warm.shape != (n, self.nu):
                 raise ValueError(f"u_warm must have shape ({n}, {self.nu}), got {u_warm.shape}")
-            if not np.isfinite(u_warm).all():
+            if not _all_finite(u_warm):
                 raise ValueError("u_warm must be finite")
         v_cap = data.v_cap
         if v_cap is not None:
@@ -568,6 +575,7 @@ class DenseTrackingQP(_TrackingQPBase):
         self._h_soft[nl:, nl:] = np.eye(nu_n)
         self._eye = np.eye(nu_n)
         self._inf = np.full(self.max_rows, np.inf)
+        self._steps0 = np.arange(n)  # step k - 1 of each row of a whole-horizon block
 
     # ------------------------------------------------------------------ assembly
     def _assemble(self, checked: list[_Checked]) -> _Assembly:
@@ -627,13 +635,20 @@ class DenseTrackingQP(_TrackingQPBase):
         if o1 > o0:
             rows = a[nfix:]
             k = c.step - 1
+            n, m = self.horizon, o1 - o0
+            # rows in whole-horizon blocks (steps 1..N in order, as the planners lay them out):
+            # broadcast each block against the prediction rows instead of gathering them
+            blocks = m % n == 0 and bool((k.reshape(-1, n) == self._steps0).all())
             for n_comp, j in enumerate(asm.comps.tolist()):  # state components, not rows
-                if n_comp == 0:
-                    np.take(self._gt[j], k, axis=0, out=rows)
-                    rows *= c.G[:, j, None]
+                g_j = c.G[:, j, None]
+                if blocks:
+                    term = (g_j.reshape(-1, n, 1) * self._gt[j]).reshape(m, -1)
                 else:
                     term = np.take(self._gt[j], k, axis=0)
-                    term *= c.G[:, j, None]
+                    term *= g_j
+                if n_comp == 0:
+                    rows[:] = term
+                else:
                     rows += term
             if not asm.comps.size:
                 rows[:] = 0.0

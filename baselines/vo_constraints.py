@@ -118,13 +118,16 @@ def gather_neighbors(
     ids[r_sorted, rank] = tgt[order]
     valid = ids >= 0
     mean = np.zeros((A, k_max, N1, 4))
-    cov = np.broadcast_to(np.eye(4), (A, k_max, N1, 4, 4)).copy()
+    cov = np.empty((A, k_max, N1, 4, 4))  # every valid slot is written below
+    cov[~valid] = np.eye(4)
     if len(order):
         m0, c0 = means[order], covs[order]
         mean[r_sorted, rank] = np.einsum("kab,jb->jka", Fk, m0)
         # F c F' for every (neighbour, step) as one matrix product on vec(c): (M, 16) @ (16, N1 16)
         kron = np.einsum("kia,kjb->kijab", Fk, Fk).reshape(N1 * 16, 16)
-        cov[r_sorted, rank] = (c0.reshape(-1, 16) @ kron.T).reshape(-1, N1, 4, 4) + Qk
+        prop = c0.reshape(-1, 16) @ kron.T
+        prop += Qk.reshape(-1)
+        cov[r_sorted, rank] = prop.reshape(-1, N1, 4, 4)
     # park empty slots far away so the geometry stays finite and never binds
     mean[~valid, :, 0] = host_pos[np.nonzero(~valid)[0], 0, None] + _FAR
     safe = np.where(valid, ids, 0)
