@@ -36,7 +36,13 @@ Predictive filter (``horizon=M > 1``)
     velocity). If that proposal plan satisfies every row the proposal is returned unchanged;
     otherwise ``u_0`` of the QP is applied. Slacks: one per (neighbour, step); ``slack`` and
     ``fallback`` report the applied input's violation of the step-1 rows (a plan softened only
-    later in the horizon is not a fallback).
+    later in the horizon is not a fallback). The speed-and-separation cap applies here too: a
+    proposal passes only if its next velocity is inside the one-step filter's cap box, and the
+    plan's velocities are held to the cap (``QPData.v_cap``, relaxed to braking at 90% of the
+    bound). The cones are truncated at the VO-MPC's 0.5 s by default (1 s for the one-step
+    filter, which has no horizon of its own). Measured (noise 1, seeds 0-99, collisions on
+    circle6 / crossing8 / movers6; README): ``ppo+shield:ppo_circle6`` 0 / 0 / 1 with M = 10
+    against 5 / 0 / 6 with the one-step filter; without the cap 35 collisions on circle6 alone.
 
 Infeasible case (no action satisfies every row within the input bounds), handled the same way
 in both variants: the rows are softened with an exact L1 penalty, one slack per row (m/s), as in
@@ -84,6 +90,7 @@ from baselines.vo_constraints import (
     DEFAULT_SAFETY_MARGIN,
     DEFAULT_SENSING_RADIUS,
     DEFAULT_SLACK_URGENCY,
+    DEFAULT_TIME_HORIZON,
     VOConstraintBuilder,
     check_braking_share,
     check_slack_urgency,
@@ -112,6 +119,10 @@ SHIELD_BRAKING_SHARE = 0.4
 #: (noise 1, seeds 0-99, circle6 / crossing8 / movers6): goal+shield touched a mover once (0 with
 #: 1 s), while ppo_circle6 behind the shield collided less (3 / 0 / 5 against 5 / 0 / 6).
 SHIELD_TIME_HORIZON = 1.0
+#: The predictive filter's cone truncation, s: the VO-MPC's, since it plans a horizon of its own.
+#: Measured with M = 10 (ppo+shield:ppo_circle6, circle6, noise 1, seeds 0-99): 1 s gave 2
+#: collisions and goal rate 0.73, 0.5 s none and 0.89 (M = 20, 1 s: 1 collision, 0.68).
+PREDICTIVE_TIME_HORIZON = DEFAULT_TIME_HORIZON
 #: A proposal is safe when every row holds to this tolerance (m/s).
 SAFE_TOL = 1e-9
 #: A QP solution counts as satisfying a row to this tolerance (m/s), else it is softened.
@@ -175,7 +186,9 @@ class VOShield:
     Args:
         delta, mode, kappa_cov, time_horizon, safety_margin, position_uncertainty,
             responsibility: the VO rows, as in :class:`baselines.vo_mpc.VOMPC` (see
-            :class:`baselines.vo_constraints.VOConstraintBuilder`).
+            :class:`baselines.vo_constraints.VOConstraintBuilder`). ``time_horizon`` (s)
+            defaults to :data:`SHIELD_TIME_HORIZON` (1 s) for the one-step filter and
+            :data:`PREDICTIVE_TIME_HORIZON` (0.5 s) for the predictive one.
         sensing_radius: only neighbours whose estimated centre is this close count, m.
         max_neighbors: K, the nearest neighbours constrained per agent.
         horizon: 1 for the one-step filter, M > 1 for the predictive filter.
@@ -191,8 +204,9 @@ class VOShield:
         v_max: velocity bound per axis of the predictive plan, m/s.
         control_weight: the predictive filter's tiny input weight (keeps the planned inputs
             after the first one small).
-        braking_share: the speed-and-separation cap of the one-step filter (rows
-            ``lo <= v_1 <= hi`` per axis, :func:`~baselines.vo_constraints.separation_speed_cap`,
+        braking_share: the speed-and-separation cap (one-step filter: rows ``lo <= v_1 <= hi``
+            per axis; predictive: the same test of the proposal, ``QPData.v_cap`` on the plan;
+            :func:`~baselines.vo_constraints.separation_speed_cap`,
             relaxed to braking at 90% of the bound; default :data:`SHIELD_BRAKING_SHARE`, 0.4;
             0 leaves the cap out, and with it the sight limit).
         sight_limit: also cap every agent, whatever it sees, at the speed that stops it within
@@ -211,7 +225,7 @@ class VOShield:
         delta: float = 0.1,
         mode: str = "one-sided",
         kappa_cov: str = "relative",
-        time_horizon: float = SHIELD_TIME_HORIZON,
+        time_horizon: float | None = None,
         safety_margin: float = DEFAULT_SAFETY_MARGIN,
         position_uncertainty: bool = True,
         responsibility: float = DEFAULT_RESPONSIBILITY,
@@ -237,6 +251,8 @@ class VOShield:
             raise ValueError(f"sight_limit must be True or False, got {sight_limit!r}")
         self.sight_limit = bool(sight_limit)
         self.slack_urgency = check_slack_urgency(slack_urgency)
+        if time_horizon is None:
+            time_horizon = SHIELD_TIME_HORIZON if horizon == 1 else PREDICTIVE_TIME_HORIZON
         self._builder_options = dict(delta=delta, mode=mode, kappa_cov=kappa_cov, time_horizon=time_horizon,
                                      safety_margin=safety_margin, position_uncertainty=position_uncertainty,
                                      responsibility=responsibility, head_on_band=head_on_band)  # fmt: skip
@@ -415,14 +431,24 @@ class VOShield:
         w = urgency_weights(x0[:, :2], radius, nb, self.slack_urgency)
         return np.repeat(w, per_neighbor, axis=1)
 
+    def _caps(self, x0, radius, nb) -> np.ndarray:
+        """(A,) speed-and-separation caps, m/s per axis (``inf``: none; all ``inf`` when off)."""
+        if not self.braking_share:
+            return np.full(len(x0), np.inf)
+        sight = self.sensing_radius if self.sight_limit else None
+        return separation_speed_cap(x0[:, :2], x0[:, 2:], radius, nb, self.braking_share * self.u_max,
+                                    sight=sight)  # fmt: skip
+
+    def _cap_box(self, x0, cap) -> tuple[np.ndarray, np.ndarray]:
+        """(A, 2) bounds ``lo <= v_1 <= hi`` (m/s) on the next velocity under the caps."""
+        return speed_cap_bounds(cap[:, None], x0[:, 2:], CAP_BRAKING * self.dt * self.u_max)
+
     def _cap_rows(self, x0, radius, nb, g, h, used):
         """Append the speed cap as 4 rows per host on u (``+-v_1 <= bound`` per axis, m/s)."""
         A = len(x0)
-        sight = self.sensing_radius if self.sight_limit else None
-        cap = separation_speed_cap(x0[:, :2], x0[:, 2:], radius, nb, self.braking_share * self.u_max,
-                                   sight=sight)  # fmt: skip
+        cap = self._caps(x0, radius, nb)
         v0 = x0[:, 2:]
-        lo, hi = speed_cap_bounds(cap[:, None], v0, CAP_BRAKING * self.dt * self.u_max)  # on v_1
+        lo, hi = self._cap_box(x0, cap)  # on v_1
         g_cap = np.zeros((A, 4, 2))
         g_cap[:, 0, 0], g_cap[:, 1, 1], g_cap[:, 2, 0], g_cap[:, 3, 1] = -self.dt, -self.dt, self.dt, self.dt
         h_cap = np.concatenate([v0 - hi, lo - v0], axis=1)  # (-dt u >= v0 - hi), (dt u >= lo - v0)
@@ -453,6 +479,9 @@ class VOShield:
         normals, rhs = self.builder.rows(hosts, host, radius, nb, share_from=share)  # (A,K,M,S,2), (A,K,M,S)
         margin = np.einsum("aknsd,ad->akns", normals, x1[:, 2:]) - rhs  # -inf rhs -> +inf margin
         safe = np.all(margin.reshape(A, -1) >= -SAFE_TOL, axis=1)
+        cap = self._caps(x0, radius, nb)
+        lo, hi = self._cap_box(x0, cap)  # the proposal's next velocity must also obey the cap
+        safe &= np.all((x1[:, 2:] <= hi + SAFE_TOL) & (x1[:, 2:] >= lo - SAFE_TOL), axis=1)
         out = u_c.copy()
         status = ["pass"] * A
         slack = np.zeros(A)
@@ -465,6 +494,7 @@ class VOShield:
             step = np.broadcast_to(np.arange(1, M + 1)[None, :, None], (K, M, S))
             slack_id = np.broadcast_to((np.arange(K)[:, None] * M + np.arange(M))[:, :, None], (K, M, S))
             weight = self._row_weights(x0, radius, nb, M * S)  # scales rows: only the softened plan changes
+            v_caps = [float(c) if np.isfinite(c) else None for c in cap]
             batch = []
             for row in rows.tolist():
                 v = nb.valid[row]
@@ -473,7 +503,7 @@ class VOShield:
                 G[:, 2:] = normals[row, v].reshape(-1, 2) * w[:, None]
                 batch.append(QPData(x0=x0[row], xref=proposal[row], G=G, h=rhs[row, v].reshape(-1) * w,
                                     step=step[v].reshape(-1), slack=slack_id[v].reshape(-1),
-                                    n_rows=len(G)))  # fmt: skip
+                                    n_rows=len(G), v_cap=v_caps[row]))  # fmt: skip
             for row, sol in zip(rows.tolist(), self._qp.solve_batch(batch), strict=True):
                 i = int(hosts[row])
                 qp_s[row] = sol.solve_time

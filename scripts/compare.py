@@ -10,7 +10,9 @@ swap crossed by 3 non-cooperative movers, at noise 1. Writes under ``--out`` (de
 rate, mean time to goal, intervention rate, compute time per agent-step) and a plot of one
 shielded episode with the shield's interventions marked. Resumable like
 ``scripts/reproduce_paper.py``: every finished episode is appended to ``cells/<cell>.jsonl`` and
-skipped on the next run.
+skipped on the next run. Every shielded policy runs once per shield horizon of
+``--shield-horizons`` (default ``1,10``: the one-step filter, the default, and the predictive
+filter over M = 10 steps); rows of the predictive one are marked ``(M=10)``.
 
 Examples::
 
@@ -50,6 +52,9 @@ def parse_args(argv=None) -> argparse.Namespace:
                         "(skipped if missing)")  # fmt: skip
     p.add_argument("--policies", help="comma-separated policy names (default: the list above)")
     p.add_argument("--scenarios", default=",".join(SCENARIOS), help=f"from {', '.join(SCENARIOS)}")
+    p.add_argument("--shield-horizons", default="1,10",
+                   help="comma-separated shield horizons M (steps) each shielded policy runs with: "
+                        "1 the one-step filter, M > 1 the predictive filter (default 1,10)")  # fmt: skip
     p.add_argument("--episodes", type=int, default=100)
     p.add_argument("--noise", type=float, default=1.0)
     p.add_argument("--seed", type=int, default=0)
@@ -62,6 +67,12 @@ def parse_args(argv=None) -> argparse.Namespace:
         args.episodes, args.max_steps = 2, args.max_steps or 40
     if args.episodes < 1:
         p.error("--episodes must be >= 1")
+    try:
+        args.shield_horizons = [int(m) for m in args.shield_horizons.split(",")]
+    except ValueError:
+        p.error(f"--shield-horizons must be comma-separated integers, got {args.shield_horizons!r}")
+    if not args.shield_horizons or min(args.shield_horizons) < 1:
+        p.error(f"--shield-horizons must be integers >= 1, got {args.shield_horizons}")
     unknown = set(args.scenarios.split(",")) - set(SCENARIOS)
     if unknown:
         p.error(f"unknown scenario(s) {sorted(unknown)}; choose from {', '.join(SCENARIOS)}")
@@ -80,7 +91,12 @@ def cells(args) -> list[Cell]:
         env = {**SCENARIOS[scenario], "noise_scale": args.noise}
         if args.max_steps:
             env["max_steps"] = args.max_steps
-        out += [Cell(EvalSpec(p, env), args.episodes, args.seed, label="cmp") for p in policies.split(",")]
+        for policy in policies.split(","):
+            shielded = "+shield" in policy
+            variants = [{} if m == 1 else {"horizon": m} for m in args.shield_horizons] if shielded else [{}]
+            out += [
+                Cell(EvalSpec(policy, env, opts), args.episodes, args.seed, label="cmp") for opts in variants
+            ]
     return out
 
 
@@ -97,13 +113,15 @@ def table(store: CellStore, all_cells: list[Cell]) -> str:
         s = summarize(rows)
         lo, hi = s["success_ci95"]
         name = cell.spec.policy.replace(str(ROOT) + "/", "")
+        horizon = cell.spec.policy_options.get("horizon")
         scenario = next(
             k for k, v in SCENARIOS.items() if all(cell.spec.env_options.get(a) == b for a, b in v.items())
         )
         success = f"{s['success_rate']:.2f} ({lo:.2f}-{hi:.2f})"
         ttg, rate = f(s["mean_time_to_goal"], ".2f"), f(s.get("intervention_rate"), ".3f")
         timing = [ttg, rate, f(s["solve_ms_median"], ".3f")]
-        cols = [scenario, f"`{name}`", str(s["episodes"]), success, f"{s['goal_rate']:.2f}", *timing]
+        label = f"`{name}`" + (f" (M={horizon})" if horizon else "")
+        cols = [scenario, label, str(s["episodes"]), success, f"{s['goal_rate']:.2f}", *timing]
         lines.append("| " + " | ".join(cols) + " |")
     return "\n".join(lines)
 

@@ -212,6 +212,37 @@ def test_the_sight_limit_caps_an_agent_that_sees_nothing():
         VOShield(sight_limit="yes")
 
 
+def test_the_predictive_filter_applies_the_speed_cap_too():
+    """The sight-limit case of the one-step test, with M = 10: the proposal passes only below the
+    cap (2.683 m/s per axis); above it the plan is held to the cap, so the first input reaches it
+    exactly, or brakes at 90% of the bound when already faster; braking_share 0 passes."""
+    noise = NoiseSpec.noiseless()
+    cap = np.sqrt(2 * SHIELD_BRAKING_SHARE * A_MAX * (2.0 - 0.2))
+    u_prop = np.array([5.0, 0.0])
+    shield = VOShield(horizon=10)
+    shield.reset(fake_env(1, noise))
+    slow = np.array([0.0, 0.0, 1.0, 0.0])
+    assert shield.filter({"agent_0": u_prop}, scene_infos([slow]))["agent_0"] is u_prop
+    near = np.array([0.0, 0.0, cap - 0.1, 0.0])
+    u = shield.filter({"agent_0": u_prop}, scene_infos([near]))["agent_0"]
+    np.testing.assert_allclose(u, [0.1 / DT, 0.0], atol=1e-4)
+    assert shield.last_info["agent_0"]["status"] == "projected"
+    fast = np.array([0.0, 0.0, 4.0, -4.0])
+    u = shield.filter({"agent_0": np.zeros(2)}, scene_infos([fast]))["agent_0"]
+    np.testing.assert_allclose(u, [-0.9 * A_MAX, 0.9 * A_MAX], atol=1e-4)
+    free = VOShield(horizon=10, braking_share=0.0)
+    free.reset(fake_env(1, noise))
+    assert free.filter({"agent_0": u_prop}, scene_infos([near]))["agent_0"] is u_prop
+
+
+def test_the_cone_truncation_defaults_to_one_second_for_one_step_and_half_for_predictive():
+    assert VOShield().settings()["time_horizon"] == 1.0
+    assert VOShield(horizon=10).settings()["time_horizon"] == 0.5
+    assert VOShield(horizon=10, time_horizon=2.0).settings()["time_horizon"] == 2.0
+    with pytest.raises(ValueError, match="time_horizon"):
+        VOShield(time_horizon=0.0)
+
+
 def test_softened_projection_meets_the_heavier_row_first():
     """Rows u_x >= 1 and -u_x >= 1 cannot both hold; every u_x in [-1, 1] violates them by 2 in
     total. Unweighted the tie goes to the proposal (u_x = 0.2); with the near neighbour's row
