@@ -1,11 +1,13 @@
 #!/usr/bin/env python
 """Compare learned policies and planners, with and without the safety shield, on the same seeds.
 
-Policies (default): ``goal``, ``goal+shield``, ``ppo:MODEL``, ``ppo+shield:MODEL`` (trained
-without the shield), ``ppo:SHIELD_MODEL`` and ``ppo+shield:SHIELD_MODEL`` (trained with the
-shield in the loop on all three scenes, default ``models/ppo_shield_mix_pen.zip``, when the file
-exists), ``vo-mpc``, ``orca``; scenarios: the 6-agent circle, an 8-agent crossing and a 6-agent
-swap crossed by 3 non-cooperative movers, at noise 1. Writes under ``--out`` (default
+Policies (default): ``goal``, ``goal+shield``, ``ppo:MODEL``, ``ppo+shield:MODEL`` for each model
+trained without the shield (``--models``, default ``models/ppo_circle6.zip``, the 6-agent circle
+only, and ``models/ppo_mix.zip``, all three scenes), ``ppo:SHIELD_MODEL`` and
+``ppo+shield:SHIELD_MODEL`` (trained with the shield in the loop on all three scenes, default
+``models/ppo_shield_mix_pen.zip``, when the file exists), ``vo-mpc``, ``orca``; scenarios: the
+6-agent circle, an 8-agent crossing and a 6-agent swap crossed by 3 non-cooperative movers, at
+noise 1. Writes under ``--out`` (default
 ``results/compare/``) a markdown report with the table (success rate with its 95% interval, goal
 rate, mean time to goal, intervention rate, compute time per agent-step) and a plot of one
 shielded episode with the shield's interventions marked. Resumable like
@@ -46,7 +48,11 @@ SCENARIOS = {
 def parse_args(argv=None) -> argparse.Namespace:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--out", type=Path, default=Path("results/compare"))
-    p.add_argument("--model", default=str(ROOT / "models/ppo_circle6.zip"), help="SB3 model (trusted file)")
+    p.add_argument(
+        "--models",
+        default=f"{ROOT / 'models/ppo_circle6.zip'},{ROOT / 'models/ppo_mix.zip'}",
+        help="comma-separated SB3 models trained without the shield (trusted files)",
+    )
     p.add_argument("--shield-model", default=str(ROOT / "models/ppo_shield_mix_pen.zip"),
                    help="SB3 model trained with the shield in the loop, run with and without it "
                         "(skipped if missing)")  # fmt: skip
@@ -84,7 +90,7 @@ def cells(args) -> list[Cell]:
     shielded = ""
     if Path(args.shield_model).is_file():
         shielded = f",ppo:{args.shield_model},ppo+shield:{args.shield_model}"
-    learned = f"ppo:{args.model},ppo+shield:{args.model}{shielded}"
+    learned = ",".join(f"ppo:{m},ppo+shield:{m}" for m in args.models.split(",")) + shielded
     policies = args.policies or f"goal,goal+shield,{learned},vo-mpc,orca"
     out = []
     for scenario in args.scenarios.split(","):

@@ -32,7 +32,7 @@ def test_compare_rejects_bad_shield_horizons(tmp_path):
 
 
 def test_compare_rejects_a_missing_model(tmp_path):
-    cmd = [sys.executable, str(ROOT / "scripts/compare.py"), "--quick", "--model", str(tmp_path / "none.zip"),
-           "--scenarios", "circle6", "--out", str(tmp_path)]  # fmt: skip
+    cmd = [sys.executable, str(ROOT / "scripts/compare.py"), "--quick", "--models",
+           str(tmp_path / "none.zip"), "--scenarios", "circle6", "--out", str(tmp_path)]  # fmt: skip
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
     assert proc.returncode == 2 and "Traceback" not in proc.stderr
