@@ -93,6 +93,9 @@ class Args:
     on_collision: str = opt("terminate", "training env's collision handling (evaluation always uses "
                             "'continue')", choices=("continue", "terminate", "end"))  # fmt: skip
     max_steps: int | None = opt(None, "override the scenario's episode step limit (training envs only)")
+    hold_goal: bool = opt(False, "training envs only: an agent at its goal stays live until the step limit "
+                          "(terminate_on_goal=False), so the policy also learns to stop and stay there; "
+                          "evaluation keeps the default (an agent ends at its goal)")  # fmt: skip
     obs_length_scale: float = opt(ObsScales.length, "observation scale of lengths, m")
     obs_velocity_scale: float = opt(ObsScales.velocity, "observation scale of velocities, m/s")
     obs_radius_scale: float = opt(ObsScales.radius, "observation scale of radii, m")
@@ -211,6 +214,8 @@ def env_options(args: Args, training: bool, scene: tuple[str, int] | None = None
         options["on_collision"] = args.on_collision
         if args.max_steps is not None:
             options["max_steps"] = args.max_steps
+        if args.hold_goal:
+            options["terminate_on_goal"] = False
     return options
 
 

@@ -162,6 +162,21 @@ def test_shield_sits_in_the_training_loop():
         train.Args(intervention_penalty=0.1, out="unused")
 
 
+def test_hold_goal_keeps_agents_live_at_their_goals_in_training_only():
+    train = load_train_script()
+    args = train.Args(n_agents=2, n_envs=1, hold_goal=True, progress=False, out="unused")
+    assert train.env_options(args, training=True)["terminate_on_goal"] is False
+    assert "terminate_on_goal" not in train.env_options(args, training=False)
+    assert "terminate_on_goal" not in train.env_options(train.Args(out="unused"), training=True)
+    env = vo_env.parallel_env(**train.env_options(args, training=True))
+    obs, infos = env.reset(seed=0)
+    sc = env.unwrapped.scenario
+    env.unwrapped.world.x[0, :2] = sc.goals[0]  # agent_0 placed on its goal, at rest (a swap:
+    env.unwrapped.world.x[1, :2] = sc.goals[0] + np.array([0.0, 2.0])  # agent_1 moved off it)
+    _, rewards, terms, truncs, infos = env.step({a: np.zeros(2) for a in env.agents})
+    assert infos["agent_0"]["goal_reached"] and not terms["agent_0"] and "agent_0" in env.agents
+
+
 def test_several_scenes_are_dealt_to_the_training_envs(tmp_path):
     """--scenes circle:3 crossing:4 with 3 envs: scenes round-robin (3 + 4 + 3 agent slots), one
     shared space, the evaluation covers every scene; malformed entries are rejected by name."""
