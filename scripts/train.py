@@ -96,6 +96,8 @@ class Args:
     hold_goal: bool = opt(False, "training envs only: an agent at its goal stays live until the step limit "
                           "(terminate_on_goal=False), so the policy also learns to stop and stay there; "
                           "evaluation keeps the default (an agent ends at its goal)")  # fmt: skip
+    at_goal_reward: float = opt(0.0, "training envs only: reward per step an agent is at its goal "
+                                "(RewardSpec.at_goal; with --hold-goal it pays to stay there)")  # fmt: skip
     obs_length_scale: float = opt(ObsScales.length, "observation scale of lengths, m")
     obs_velocity_scale: float = opt(ObsScales.velocity, "observation scale of velocities, m/s")
     obs_radius_scale: float = opt(ObsScales.radius, "observation scale of radii, m")
@@ -216,6 +218,8 @@ def env_options(args: Args, training: bool, scene: tuple[str, int] | None = None
             options["max_steps"] = args.max_steps
         if args.hold_goal:
             options["terminate_on_goal"] = False
+        if args.at_goal_reward:
+            options["reward"] = {"at_goal": args.at_goal_reward}
     return options
 
 

@@ -175,6 +175,9 @@ def test_hold_goal_keeps_agents_live_at_their_goals_in_training_only():
     env.unwrapped.world.x[1, :2] = sc.goals[0] + np.array([0.0, 2.0])  # agent_1 moved off it)
     _, rewards, terms, truncs, infos = env.step({a: np.zeros(2) for a in env.agents})
     assert infos["agent_0"]["goal_reached"] and not terms["agent_0"] and "agent_0" in env.agents
+    paid = train.Args(n_agents=2, n_envs=1, hold_goal=True, at_goal_reward=0.5, progress=False, out="unused")
+    assert train.env_options(paid, training=True)["reward"] == {"at_goal": 0.5}
+    assert "reward" not in train.env_options(paid, training=False)
 
 
 def test_several_scenes_are_dealt_to_the_training_envs(tmp_path):

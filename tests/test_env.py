@@ -197,6 +197,24 @@ def test_reward_terms():
     assert rew["agent_0"] == pytest.approx(1.0 * 0.0025 - 0.001 * 4.0)
 
 
+def test_at_goal_reward_is_paid_every_step_an_agent_holds_its_goal():
+    """reward={"at_goal": 0.5} with terminate_on_goal=False: agent_0 placed on its goal, at rest,
+    gets +10 once and then 0.5 per step (no progress, no effort); the default pays nothing."""
+    env = vo_env.parallel_env("paper1", noise_scale=0.0, reward={"at_goal": 0.5}, terminate_on_goal=False)
+    assert env.scenario.reward.at_goal == 0.5 and env.scenario.reward.goal == 10.0
+    env.reset(seed=0)
+    env.world.x[0, :2] = env.scenario.goals[0]
+    env.world.x[3, :2] = env.scenario.goals[0] + np.array([0.0, 2.0])  # agent_3 starts on that goal
+    zero = {a: np.zeros(2) for a in env.agents}
+    _, first, _, _, _ = env.step(zero)
+    _, second, term, _, _ = env.step(zero)
+    # first step: 8 m of progress (placed from its start 8 m away onto the goal), +10, +0.5
+    assert first["agent_0"] == pytest.approx(8.0 + 10.0 + 0.5, abs=1e-9)
+    assert second["agent_0"] == pytest.approx(0.5, abs=1e-12)
+    assert not term["agent_0"] and first["agent_1"] == 0.0
+    assert vo_env.parallel_env("paper1").scenario.reward.at_goal == 0.0
+
+
 def test_render_rgb_array_shape():
     env = vo_env.parallel_env("movers", n_agents=4, render_mode="rgb_array")
     env.reset(seed=0)
@@ -234,6 +252,9 @@ def test_random_scenario_depends_on_the_seed():
         ({"accel_limit": float("nan")}, "accel_limit"),
         ({"scenario": "circle", "n_agents": 1}, "n_agents"),
         ({"scenario": "circle", "bogus_option": 3}, "bad option"),
+        ({"reward": {"bonus": 1.0}}, "unknown weight 'bonus'"),
+        ({"reward": {"goal": float("inf")}}, "reward.goal"),
+        ({"reward": [1.0]}, "mapping"),
     ],
 )
 def test_bad_options_are_rejected(kwargs, message):

@@ -47,8 +47,10 @@ Observation space (per agent; all measured, never true, values)
 
 Rewards (weights from the scenario's ``RewardSpec``)
     ``progress * (d_goal[t-1] - d_goal[t]) + collision * [in collision] + effort * |u|^2
-    + goal * [goal reached this step]``; defaults 1 per metre, -10 per step in collision,
-    -0.001 per (m/s^2)^2, +10 once.
+    + goal * [goal reached this step] + at_goal * [at the goal]``; defaults 1 per metre, -10 per
+    step in collision, -0.001 per (m/s^2)^2, +10 once, 0 per step at the goal (the last one
+    matters with ``terminate_on_goal=False``, for training a policy to stay there). The
+    ``reward`` option overrides any of these weights by name.
 
 Starting state
     Agents at the scenario's starts, at rest; obstacles at their starts. Generated scenarios
@@ -78,6 +80,7 @@ Infos (``infos[agent]``): everything a planner needs, from measurements only
 
 from __future__ import annotations
 
+import dataclasses
 from typing import Any, ClassVar
 
 import gymnasium
@@ -90,7 +93,7 @@ from vo_env.metrics import EpisodeStats
 from vo_env.noise import NoiseSpec, cholesky_psd
 from vo_env.recording import EpisodeLog
 from vo_env.scenario_file import load_scenario_file
-from vo_env.scenarios import Scenario, make_scenario, scenario_uses_rng
+from vo_env.scenarios import RewardSpec, Scenario, make_scenario, scenario_uses_rng
 from vo_env.sensing import nearest_neighbors
 from vo_env.simulator import World
 
@@ -127,6 +130,7 @@ class VOParallelEnv(ParallelEnv):
         accel_limit: float = 5.0,
         reference_horizon: int = 25,
         goal_tolerance: float | None = None,
+        reward: dict[str, float] | None = None,
         terminate_on_goal: bool = True,
         on_collision: str = "continue",
         dynamics: Dynamics | None = None,
@@ -168,6 +172,8 @@ class VOParallelEnv(ParallelEnv):
         if goal_tolerance is not None:
             _check_positive("goal_tolerance", goal_tolerance)
             self._overrides["goal_tolerance"] = float(goal_tolerance)
+        if reward is not None:
+            self._overrides["reward"] = _reward_override(base.reward, reward)
         self.scenario = base.with_options(**self._overrides) if self._overrides else base
 
         self.noise = noise if noise is not None else NoiseSpec.paper(noise_scale)
@@ -273,6 +279,7 @@ class VOParallelEnv(ParallelEnv):
             + rw.collision * collided
             + rw.effort * u_sq
             + rw.goal * newly
+            + rw.at_goal * at_goal_live
         )
         self._goal_dist = goal_dist
 
@@ -502,3 +509,18 @@ def _check_positive(name: str, value: Any) -> None:
         raise ValueError(f"{name} must be a positive number, got {value!r}") from None
     if not np.isfinite(v) or v <= 0:
         raise ValueError(f"{name} must be a positive number, got {value!r}")
+
+
+def _reward_override(base: RewardSpec, reward: Any) -> RewardSpec:
+    """``base`` with the weights named in the mapping ``reward`` replaced (finite numbers)."""
+    if not isinstance(reward, dict):
+        raise ValueError(f"reward must be a mapping of RewardSpec weights, got {type(reward).__name__}")
+    allowed = {f.name for f in dataclasses.fields(RewardSpec)}
+    unknown = sorted(set(reward) - allowed)
+    if unknown:
+        raise ValueError(f"reward: unknown weight {unknown[0]!r}; allowed: {', '.join(sorted(allowed))}")
+    for key, value in reward.items():
+        number = isinstance(value, (int, float, np.number)) and not isinstance(value, bool)
+        if not number or not np.isfinite(value):
+            raise ValueError(f"reward.{key} must be a finite number, got {value!r}")
+    return dataclasses.replace(base, **{k: float(v) for k, v in reward.items()})

@@ -33,7 +33,7 @@ TOP_KEYS = {"name", "description", "dt", "reference_duration", "max_steps", "goa
             "reward", "agents", "obstacles"}  # fmt: skip
 AGENT_KEYS = {"start", "goal", "radius"}
 OBSTACLE_KEYS = {"start", "velocity", "radius"}
-REWARD_KEYS = {"progress", "collision", "effort", "goal"}
+REWARD_KEYS = {"progress", "collision", "effort", "goal", "at_goal"}
 DEFAULT_OBSTACLE_RADIUS = 0.2
 
 

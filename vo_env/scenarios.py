@@ -42,6 +42,7 @@ class RewardSpec:
     collision: float = -10.0  # once per step in collision
     effort: float = -0.001  # times |u|^2 (m^2/s^4) per step
     goal: float = 10.0  # once, on reaching the goal
+    at_goal: float = 0.0  # per step an agent still acting is at its goal (terminate_on_goal=False)
 
 
 @dataclass(frozen=True)
