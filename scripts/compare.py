@@ -3,7 +3,8 @@
 
 Policies (default): ``goal``, ``goal+shield``, ``ppo:MODEL``, ``ppo+shield:MODEL`` for each model
 trained without the shield (``--models``, default ``models/ppo_circle6.zip``, the 6-agent circle
-only, and ``models/ppo_mix.zip``, all three scenes), ``ppo:SHIELD_MODEL`` and
+only, ``models/ppo_mix.zip``, all three scenes, and ``models/ppo_mix_hold.zip``, the same trained to
+stop and stay at its goal), ``ppo:SHIELD_MODEL`` and
 ``ppo+shield:SHIELD_MODEL`` (trained with the shield in the loop on all three scenes, default
 ``models/ppo_shield_mix_pen.zip``, when the file exists), ``vo-mpc``, ``orca``; scenarios: the
 6-agent circle, an 8-agent crossing and a 6-agent swap crossed by 3 non-cooperative movers, at
@@ -50,7 +51,9 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--out", type=Path, default=Path("results/compare"))
     p.add_argument(
         "--models",
-        default=f"{ROOT / 'models/ppo_circle6.zip'},{ROOT / 'models/ppo_mix.zip'}",
+        default=",".join(
+            str(ROOT / "models" / m) for m in ("ppo_circle6.zip", "ppo_mix.zip", "ppo_mix_hold.zip")
+        ),
         help="comma-separated SB3 models trained without the shield (trusted files)",
     )
     p.add_argument("--shield-model", default=str(ROOT / "models/ppo_shield_mix_pen.zip"),
