@@ -3,8 +3,8 @@
 
 Policies (default): ``goal``, ``goal+shield``, ``ppo:MODEL``, ``ppo+shield:MODEL`` for each model
 trained without the shield (``--models``, default ``models/ppo_circle6.zip``, the 6-agent circle
-only, ``models/ppo_mix.zip``, all three scenes, and ``models/ppo_mix_hold.zip``, the same trained to
-stop and stay at its goal), ``ppo:SHIELD_MODEL`` and
+only, ``models/ppo_mix.zip``, all three scenes, and ``ppo_circle6_hold.zip`` / ``ppo_mix_hold.zip``,
+the same trained to stop and stay at the goal), ``ppo:SHIELD_MODEL`` and
 ``ppo+shield:SHIELD_MODEL`` (trained with the shield in the loop on all three scenes, default
 ``models/ppo_shield_mix_pen.zip``, when the file exists), ``vo-mpc``, ``orca``; scenarios: the
 6-agent circle, an 8-agent crossing and a 6-agent swap crossed by 3 non-cooperative movers, at
@@ -52,7 +52,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument(
         "--models",
         default=",".join(
-            str(ROOT / "models" / m) for m in ("ppo_circle6.zip", "ppo_mix.zip", "ppo_mix_hold.zip")
+            str(ROOT / "models" / m)
+            for m in ("ppo_circle6.zip", "ppo_circle6_hold.zip", "ppo_mix.zip", "ppo_mix_hold.zip")
         ),
         help="comma-separated SB3 models trained without the shield (trusted files)",
     )
