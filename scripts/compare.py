@@ -102,8 +102,8 @@ def cells(args) -> list[Cell]:
         if args.max_steps:
             env["max_steps"] = args.max_steps
         for policy in policies.split(","):
-            shielded = "+shield" in policy
-            variants = [{} if m == 1 else {"horizon": m} for m in args.shield_horizons] if shielded else [{}]
+            horizons = args.shield_horizons if "+shield" in policy else [1]
+            variants = [{} if m == 1 else {"horizon": m} for m in horizons]
             out += [
                 Cell(EvalSpec(policy, env, opts), args.episodes, args.seed, label="cmp") for opts in variants
             ]

@@ -93,7 +93,7 @@ from vo_env.metrics import EpisodeStats
 from vo_env.noise import NoiseSpec, cholesky_psd
 from vo_env.recording import EpisodeLog
 from vo_env.scenario_file import load_scenario_file
-from vo_env.scenarios import RewardSpec, Scenario, make_scenario, scenario_uses_rng
+from vo_env.scenarios import REWARD_WEIGHTS, RewardSpec, Scenario, make_scenario, scenario_uses_rng
 from vo_env.sensing import nearest_neighbors
 from vo_env.simulator import World
 
@@ -515,10 +515,10 @@ def _reward_override(base: RewardSpec, reward: Any) -> RewardSpec:
     """``base`` with the weights named in the mapping ``reward`` replaced (finite numbers)."""
     if not isinstance(reward, dict):
         raise ValueError(f"reward must be a mapping of RewardSpec weights, got {type(reward).__name__}")
-    allowed = {f.name for f in dataclasses.fields(RewardSpec)}
-    unknown = sorted(set(reward) - allowed)
+    unknown = sorted(set(reward) - REWARD_WEIGHTS)
     if unknown:
-        raise ValueError(f"reward: unknown weight {unknown[0]!r}; allowed: {', '.join(sorted(allowed))}")
+        allowed = ", ".join(sorted(REWARD_WEIGHTS))
+        raise ValueError(f"reward: unknown weight {unknown[0]!r}; allowed: {allowed}")
     for key, value in reward.items():
         number = isinstance(value, (int, float, np.number)) and not isinstance(value, bool)
         if not number or not np.isfinite(value):

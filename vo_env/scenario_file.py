@@ -27,13 +27,12 @@ from typing import Any
 import numpy as np
 import yaml
 
-from vo_env.scenarios import DEFAULT_RADIUS, RewardSpec, Scenario
+from vo_env.scenarios import DEFAULT_RADIUS, REWARD_WEIGHTS, RewardSpec, Scenario
 
 TOP_KEYS = {"name", "description", "dt", "reference_duration", "max_steps", "goal_tolerance",
             "reward", "agents", "obstacles"}  # fmt: skip
 AGENT_KEYS = {"start", "goal", "radius"}
 OBSTACLE_KEYS = {"start", "velocity", "radius"}
-REWARD_KEYS = {"progress", "collision", "effort", "goal", "at_goal"}
 DEFAULT_OBSTACLE_RADIUS = 0.2
 
 
@@ -91,9 +90,10 @@ def scenario_from_dict(data: Any, where: str = "<scenario>", default_name: str =
         r = data["reward"]
         if not isinstance(r, dict):
             raise fail("reward", "must be a mapping")
-        bad = set(r) - REWARD_KEYS
+        bad = set(r) - REWARD_WEIGHTS
         if bad:
-            raise fail(f"reward.{sorted(bad)[0]}", f"unknown key; allowed: {', '.join(sorted(REWARD_KEYS))}")
+            allowed = ", ".join(sorted(REWARD_WEIGHTS))
+            raise fail(f"reward.{sorted(bad)[0]}", f"unknown key; allowed: {allowed}")
         kwargs["reward"] = RewardSpec(**{k: _number(v, lambda m, k=k: fail(f"reward.{k}", m))
                                          for k, v in r.items()})  # fmt: skip
 

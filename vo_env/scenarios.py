@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field, fields, replace
 from functools import partial
 
 import numpy as np
@@ -43,6 +43,10 @@ class RewardSpec:
     effort: float = -0.001  # times |u|^2 (m^2/s^4) per step
     goal: float = 10.0  # once, on reaching the goal
     at_goal: float = 0.0  # per step an agent still acting is at its goal (terminate_on_goal=False)
+
+
+#: The names of the reward weights (scenario files and the env's ``reward`` option accept these).
+REWARD_WEIGHTS = frozenset(f.name for f in fields(RewardSpec))
 
 
 @dataclass(frozen=True)
