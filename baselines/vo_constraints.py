@@ -61,14 +61,19 @@ class NeighborSet:
 
     Attributes:
         ids: (A, K) entity ids, -1 for empty slots. valid: (A, K) bool.
-        mean: (A, K, N+1, 4) predicted [p, v] (m, m/s). cov: (A, K, N+1, 4, 4) covariances.
+        mean: (A, K, N+1, 4) predicted [p, v] (m, m/s).
+        pos_cov: (A, K, 2, 2) covariance of the position estimate now (step 0), m^2.
+        vel_cov: (A, K, N, 2, 2) covariance of the predicted velocity at steps 1..N, m^2/s^2.
+            (Only the blocks the VO rows use: the full (N+1, 4, 4) prediction cost a third of
+            the neighbour gathering of a 100-agent team.)
         radii: (A, K) m. active: (A, K) bool, neighbour is an agent that also avoids.
     """
 
     ids: np.ndarray
     valid: np.ndarray
     mean: np.ndarray
-    cov: np.ndarray
+    pos_cov: np.ndarray
+    vel_cov: np.ndarray
     radii: np.ndarray
     active: np.ndarray
 
@@ -118,16 +123,23 @@ def gather_neighbors(
     ids[r_sorted, rank] = tgt[order]
     valid = ids >= 0
     mean = np.zeros((A, k_max, N1, 4))
-    cov = np.empty((A, k_max, N1, 4, 4))  # every valid slot is written below
-    cov[~valid] = np.eye(4)
+    pos_cov = np.empty((A, k_max, 2, 2))  # every valid slot is written below
+    vel_cov = np.empty((A, k_max, N1 - 1, 2, 2))
+    pos_cov[~valid] = np.eye(2)
+    vel_cov[~valid] = np.eye(2)
     if len(order):
         m0, c0 = means[order], covs[order]
-        mean[r_sorted, rank] = np.einsum("kab,jb->jka", Fk, m0)
-        # F c F' for every (neighbour, step) as one matrix product on vec(c): (M, 16) @ (16, N1 16)
-        kron = np.einsum("kia,kjb->kijab", Fk, Fk).reshape(N1 * 16, 16)
-        prop = c0.reshape(-1, 16) @ kron.T
-        prop += Qk.reshape(-1)
-        cov[r_sorted, rank] = prop.reshape(-1, N1, 4, 4)
+        slot = r_sorted * k_max + rank  # one flat index: cheaper scatters than (row, rank) pairs
+        mean.reshape(A * k_max, N1, 4)[slot] = np.einsum("kab,jb->jka", Fk, m0)
+        # F c F' + Q, only the blocks the rows use, as one matrix product on vec(c): the
+        # velocity block at steps 1..N, (M, 16) @ (16, N 4), and the position block now
+        fv = Fk[1:, 2:]  # (N, 2, 4)
+        kron = np.einsum("kia,kjb->kijab", fv, fv).reshape(-1, 16)
+        vel = c0.reshape(-1, 16) @ kron.T
+        vel += Qk[1:, 2:, 2:].reshape(-1)
+        vel_cov.reshape(A * k_max, N1 - 1, 2, 2)[slot] = vel.reshape(-1, N1 - 1, 2, 2)
+        f0 = Fk[0, :2]  # (2, 4)
+        pos_cov.reshape(A * k_max, 2, 2)[slot] = np.einsum("ia,jab,kb->jik", f0, c0, f0) + Qk[0, :2, :2]
     # park empty slots far away so the geometry stays finite and never binds
     mean[~valid, :, 0] = host_pos[np.nonzero(~valid)[0], 0, None] + _FAR
     safe = np.where(valid, ids, 0)
@@ -135,7 +147,8 @@ def gather_neighbors(
         ids=ids,
         valid=valid,
         mean=mean,
-        cov=cov,
+        pos_cov=pos_cov,
+        vel_cov=vel_cov,
         radii=np.where(valid, radii[safe], 0.0),
         active=valid & active[safe],
     )
@@ -339,11 +352,11 @@ class VOConstraintBuilder:
         if self.position_uncertainty:
             p0 = p_ij[:, :, 0]
             dirn = p0 / np.maximum(np.linalg.norm(p0, axis=-1, keepdims=True), 1e-12)
-            r = r + kappa(dirn, self._host_pos_cov + nb.cov[:, :, 0, :2, :2], self.position_delta)
+            r = r + kappa(dirn, self._host_pos_cov + nb.pos_cov, self.position_delta)
         r = np.broadcast_to(r[:, :, None], (A, K, N))
         if self.kappa_cov == "relative":
             host_v = self._self_v + np.arange(1, N + 1)[:, None, None] * self._step_v  # (N, 2, 2)
-            S = host_v[None, None] + nb.cov[:, :, 1:, 2:, 2:]
+            S = host_v[None, None] + nb.vel_cov
         else:
             S = np.broadcast_to(self._paper_cov, (A, K, N, 2, 2))
         v_rel = host_pred[:, None, 1:, 2:] - v_j  # the previous plan's relative velocities

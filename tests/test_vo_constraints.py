@@ -1,4 +1,5 @@
-"""baselines/vo_constraints.py: the speed-and-separation cap (hand-worked cases and properties)."""
+"""baselines/vo_constraints.py: neighbour gathering against a plain loop; the speed-and-separation cap
+(hand-worked cases and properties)."""
 
 from __future__ import annotations
 
@@ -10,8 +11,10 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import vo_env
+from baselines.estimation import cv_horizon, cv_process_noise
 from baselines.registry import make_policy
-from baselines.vo_constraints import NeighborSet, separation_speed_cap
+from baselines.vo_constraints import NeighborSet, gather_neighbors, separation_speed_cap
+from vo_env.noise import NoiseSpec
 
 
 def neighbours(positions: list[list[float]], radii: list[float], valid: list[bool] | None = None,
@@ -22,7 +25,8 @@ def neighbours(positions: list[list[float]], radii: list[float], valid: list[boo
     mean[0, :, 0, :2] = positions
     valid_arr = np.ones((1, k), bool) if valid is None else np.array([valid])
     return NeighborSet(
-        ids=np.arange(k)[None], valid=valid_arr, mean=mean, cov=np.broadcast_to(np.eye(4), (1, k, 1, 4, 4)),
+        ids=np.arange(k)[None], valid=valid_arr, mean=mean, pos_cov=np.broadcast_to(np.eye(2), (1, k, 2, 2)),
+        vel_cov=np.zeros((1, k, 0, 2, 2)),
         radii=np.array([radii], float), active=valid_arr.copy(),
     )  # fmt: skip
 
@@ -124,3 +128,37 @@ def test_braking_share_option():
     for bad in (-0.1, 1.5, float("nan"), True):
         with pytest.raises(ValueError, match="braking_share"):
             make_policy("vo-mpc", braking_share=bad)
+
+
+@settings(max_examples=40, deadline=None)
+@given(seed=st.integers(0, 2**31 - 1), n=st.integers(1, 12), k_max=st.integers(1, 6),
+       horizon=st.integers(1, 8))
+def test_gather_neighbors_matches_a_plain_loop(seed, n, k_max, horizon):
+    """Per host: the k_max nearest tracked targets within the sensing radius, nearest first, each
+    predicted with F^k m and F^k c F^k' + Q_k (the blocks the rows use); empty slots invalid."""
+    rng = np.random.default_rng(seed)
+    dt, radius = 0.05, 2.0
+    Fk, Qk = cv_horizon(dt, cv_process_noise(dt, NoiseSpec.paper(1.0), 0.1), horizon)
+    pairs = [(i, j) for i in range(n) for j in range(n) if i != j and rng.random() < 0.7]
+    obs = np.array([i for i, _ in pairs], dtype=int)
+    tgt = np.array([j for _, j in pairs], dtype=int)
+    means = np.hstack([rng.uniform(-2.5, 2.5, (len(pairs), 2)), rng.normal(size=(len(pairs), 2))])
+    root = rng.normal(size=(len(pairs), 4, 4)) * 0.1
+    covs = root @ root.transpose(0, 2, 1) + 1e-3 * np.eye(4)
+    hosts = rng.permutation(n)[: max(1, n // 2)]
+    host_pos = rng.uniform(-2.5, 2.5, (len(hosts), 2))
+    radii, active = rng.uniform(0.1, 0.3, n), rng.random(n) < 0.5
+    nb = gather_neighbors((obs, tgt, means, covs), hosts, host_pos, radius, k_max, Fk, Qk, radii, active)
+    for a, host in enumerate(hosts.tolist()):
+        seen = [(np.linalg.norm(means[t, :2] - host_pos[a]), t) for t in np.flatnonzero(obs == host)]
+        near = sorted((d, t) for d, t in seen if d <= radius)[:k_max]
+        assert nb.valid[a].sum() == len(near) and not nb.valid[a, len(near):].any()
+        for slot, (_d, t) in enumerate(near):
+            assert nb.ids[a, slot] == tgt[t]
+            assert nb.radii[a, slot] == radii[tgt[t]] and nb.active[a, slot] == active[tgt[t]]
+            for k in range(horizon + 1):
+                np.testing.assert_allclose(nb.mean[a, slot, k], Fk[k] @ means[t], rtol=1e-12, atol=1e-12)
+                full = Fk[k] @ covs[t] @ Fk[k].T + Qk[k]
+                got = nb.pos_cov[a, slot] if k == 0 else nb.vel_cov[a, slot, k - 1]
+                want = full[:2, :2] if k == 0 else full[2:, 2:]
+                np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-15)

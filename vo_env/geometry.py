@@ -77,8 +77,12 @@ class Cone:
 
 
 def _dot(a: FloatArray, b: FloatArray) -> FloatArray:
-    """Inner product over the last axis (broadcasting)."""
-    return np.sum(a * b, axis=-1)
+    """Inner product over the last axis of length 2 (broadcasting).
+
+    Written out: the same rounding as ``np.sum(a * b, axis=-1)`` (two products, one sum) at a
+    fraction of the cost of a reduction over a length-2 axis.
+    """
+    return a[..., 0] * b[..., 0] + a[..., 1] * b[..., 1]
 
 
 def _cross(a: FloatArray, b: FloatArray) -> FloatArray:
@@ -105,8 +109,10 @@ def _direction(p: FloatArray) -> tuple[FloatArray, FloatArray]:
     """Return ``(|p|, unit p)`` with the fixed fallback direction for ``|p| < 1e-12``."""
     dist = np.hypot(p[..., 0], p[..., 1])
     tiny = dist < COINCIDENT_TOL
-    safe = np.where(tiny, 1.0, dist)
-    direction = np.where(tiny[..., None], _FALLBACK_DIRECTION, p / safe[..., None])
+    if not tiny.any():
+        return dist, p / dist[..., None]
+    direction = p / np.where(tiny, 1.0, dist)[..., None]
+    direction[tiny] = _FALLBACK_DIRECTION
     return dist, direction
 
 
@@ -137,11 +143,13 @@ def collision_cone(p_ij: ArrayLike, r: ArrayLike) -> Cone:
         np.divide(ty, norm, out=t[..., 1])
     # n1 = R(-pi/2) t1, n2 = R(+pi/2) t2; the overlap rows exactly -direction (they are already,
     # up to rounding)
-    sep = np.broadcast_to(-d, shape)
-    over = overlap[..., None]
-    n1 = np.where(over, sep, np.stack([t1[..., 1], -t1[..., 0]], axis=-1))
-    n2 = np.where(over, sep, np.stack([-t2[..., 1], t2[..., 0]], axis=-1))
-    d = np.broadcast_to(d, shape).copy()
+    d = d if d.shape == shape else np.broadcast_to(d, shape).copy()
+    n1, n2 = np.empty(shape), np.empty(shape)
+    n1[..., 0], n1[..., 1] = t1[..., 1], -t1[..., 0]
+    n2[..., 0], n2[..., 1] = -t2[..., 1], t2[..., 0]
+    if overlap.any():
+        n1[overlap] = -d[overlap]
+        n2[overlap] = -d[overlap]
     return Cone(n1=n1, n2=n2, t1=t1, t2=t2, distance=dist.copy(), overlap=overlap, direction=d)
 
 
@@ -404,9 +412,11 @@ def truncated_half_plane(
     on_cap = (wp < 0) & (wp * wp > rr * rr * w2) & ~cone.overlap
     wn = np.sqrt(w2)
     safe = wn > COINCIDENT_TOL
-    cap_normal = np.where(
-        (safe & on_cap)[..., None], w / np.where(safe, wn, 1.0)[..., None], -cone.direction
-    )
+    cap_normal = w / np.where(safe, wn, 1.0)[..., None]
+    bad = on_cap & ~safe  # relative velocity at the disc's centre: separate along -direction
+    if bad.any():
+        cap_normal = np.array(np.broadcast_to(cap_normal, cone.direction.shape))
+        cap_normal[bad] = -cone.direction[bad]
     normal = np.where(on_cap[..., None], cap_normal, leg)
     offset = np.where(on_cap, _dot(cap_normal, p) / tau + rr / tau, 0.0)
     return normal, offset
