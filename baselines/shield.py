@@ -26,6 +26,18 @@ Reciprocal share (``responsibility < 1``, default 0.5 as in the VO-MPC)
     filtered velocity would settle inside the cone: on ``paper4`` (noise 1, 40 episodes) that
     gave 7 episodes with collisions, measured from ``v0`` none.
 
+    A neighbour that the shield itself had to soften on the previous call (no input met its
+    rows: it is not doing its share) gets the full correction instead, as obstacles and finished
+    agents do (``take_over_softened``, default on). Without it, two agents that meet in a crowd
+    each wait for the other's half while one of them is softened, and close in at the
+    reciprocal rate: ppo_mix_hold (trained without the shield) on circle6, seed 68, closed from
+    0.72 m at 2.9 m/s to contact (0.152 m) with both softened for 7 steps. The shield filters
+    the whole team in one call, so this is its own telemetry of the previous step (a
+    decentralised deployment would broadcast one bit per agent). Measured with the one-step
+    filter (noise 1, seeds 0-99, collisions on circle6 / crossing8 / movers6, README):
+    ppo+shield:ppo_mix_hold 1 / 0 / 0 -> 0 / 0 / 0, ppo+shield:ppo_circle6_hold 1 / 0 / 4 ->
+    0 / 0 / 0, goal+shield 0 / 0 / 0 either way.
+
 Predictive filter (``horizon=M > 1``)
     The first input is free and the rest are planned: :class:`~baselines.mpc_qp.DenseTrackingQP`
     over M steps, cost ``sum_k |v_k - v_prop|^2 + control_weight |u_k|^2`` with
@@ -216,6 +228,9 @@ class VOShield:
             without it, 0 with it (README).
         slack_urgency: m; the softened rows' weights ``clip(slack_urgency / gap, 1, 20)`` per
             neighbour, as in the VO-MPC (default 0.3; 0: equal weights).
+        take_over_softened: toward a neighbour whose own action was softened (or braking) on
+            the previous call, take the full correction instead of the reciprocal share (see
+            "Reciprocal share" in the module docstring; default on).
     """
 
     name = "vo-shield"
@@ -245,8 +260,12 @@ class VOShield:
         braking_share: float = SHIELD_BRAKING_SHARE,
         sight_limit: bool = True,
         slack_urgency: float = DEFAULT_SLACK_URGENCY,
+        take_over_softened: bool = True,
     ) -> None:
         self.braking_share = check_braking_share(braking_share)
+        if not isinstance(take_over_softened, (bool, np.bool_)):
+            raise ValueError(f"take_over_softened must be True or False, got {take_over_softened!r}")
+        self.take_over_softened = bool(take_over_softened)
         if not isinstance(sight_limit, (bool, np.bool_)):
             raise ValueError(f"sight_limit must be True or False, got {sight_limit!r}")
         self.sight_limit = bool(sight_limit)
@@ -298,6 +317,7 @@ class VOShield:
             **({"braking_share": self.braking_share} if self.braking_share else {}),
             **({"sight_limit": True} if self.braking_share and self.sight_limit else {}),
             **({"slack_urgency": self.slack_urgency} if self.slack_urgency else {}),
+            **({"take_over_softened": True} if self.take_over_softened else {}),
         }
 
     # ------------------------------------------------------------------ episode set-up
@@ -317,6 +337,7 @@ class VOShield:
         self._Fk, self._Qk = cv_horizon(self.dt, q_pred, self.horizon)
         self._radii = np.zeros(n_entities)
         self._active = np.zeros(n_entities, dtype=bool)
+        self._softened = np.zeros(n_entities, dtype=bool)  # agents softened (or braking) last step
         self._A = np.asarray(self.dynamics.A, dtype=float)
         self._B = np.asarray(self.dynamics.B, dtype=float)
         self.plans: dict[int, np.ndarray] = {}  # predictive: agent index -> (M+1, 4) filtered plan
@@ -354,12 +375,16 @@ class VOShield:
         feed_tracker(self.tracker, hosts, [infos[a]["neighbors"] for a in agents], self._radii, self._active)
         nb = gather_neighbors(self.tracker.all_estimates(), hosts, x0[:, :2], self.sensing_radius,
                               self.max_neighbors, self._Fk, self._Qk, self._radii, self._active)  # fmt: skip
+        if self.take_over_softened:  # full responsibility toward neighbours softened last step
+            nb.active &= ~self._softened[np.where(nb.valid, nb.ids, 0)]
         if self.horizon == 1:
             out, status, slack, qp_s = self._one_step(hosts, x0, radius, nb, u_c)
         else:
             out, status, slack, qp_s = self._predictive(hosts, x0, radius, nb, u_c)
         fallback = np.array([st in ("softened", "brake") for st in status]) | ~finite
         passed = np.array([st == "pass" for st in status]) & finite
+        self._softened[:] = False
+        self._softened[hosts] = fallback
         shared = time.perf_counter() - t0 - qp_s.sum()
         counts = nb.valid.sum(axis=1)
 

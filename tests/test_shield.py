@@ -243,6 +243,39 @@ def test_the_cone_truncation_defaults_to_one_second_for_one_step_and_half_for_pr
         VOShield(time_horizon=0.0)
 
 
+def test_a_neighbour_softened_last_step_gets_the_full_correction():
+    """agent_1 and agent_2 meet head-on 0.35 m apart at 4 m/s: no input saves them in one step,
+    so both are softened. On the next call agent_0, on a collision course with agent_1 from
+    1.1 m (relative velocity along the line of centres), takes the full
+    correction toward both (its rows equal those of ``responsibility=1``), while agent_1 keeps
+    the reciprocal share toward agent_0, which was not softened; ``take_over_softened=False``
+    keeps the reciprocal share throughout."""
+    noise = NoiseSpec.noiseless()
+    states = [[0.5, 1.0, 1.5, -1.0], [0.0, 0.0, 2.0, 0.0], [0.35, 0.0, -2.0, 0.0]]
+    props = {f"agent_{i}": np.zeros(2) for i in range(3)}
+    shields = {"take_over": VOShield(), "reciprocal": VOShield(take_over_softened=False),
+               "full": VOShield(responsibility=1.0)}  # fmt: skip
+    for shield in shields.values():
+        shield.reset(fake_env(3, noise))
+        shield.filter(props, scene_infos(states))
+    status = {a: info["status"] for a, info in shields["take_over"].last_info.items()}
+    assert status == {"agent_0": "projected", "agent_1": "softened", "agent_2": "softened"}
+    for shield in shields.values():
+        shield.filter(props, scene_infos(states))
+    h = {name: shield.last_rows["h"] for name, shield in shields.items()}
+    # agent_0: both neighbours were softened -> every row as with full responsibility; toward
+    # agent_1 (second nearest, a deficit) that is twice the reciprocal share's demand
+    np.testing.assert_array_equal(h["take_over"][0], h["full"][0])
+    assert h["take_over"][0, 1] > h["reciprocal"][0, 1] + 0.1
+    # agent_1: nearest first, agent_2 (softened: full) then agent_0 (not softened: shared)
+    assert h["take_over"][1, 0] == h["full"][1, 0] != h["reciprocal"][1, 0]
+    assert h["take_over"][1, 1] == h["reciprocal"][1, 1] != h["full"][1, 1]
+    assert shields["take_over"].settings()["take_over_softened"] is True
+    assert "take_over_softened" not in shields["reciprocal"].settings()
+    with pytest.raises(ValueError, match="take_over_softened"):
+        VOShield(take_over_softened="yes")
+
+
 def test_softened_projection_meets_the_heavier_row_first():
     """Rows u_x >= 1 and -u_x >= 1 cannot both hold; every u_x in [-1, 1] violates them by 2 in
     total. Unweighted the tie goes to the proposal (u_x = 0.2); with the near neighbour's row
