@@ -109,6 +109,7 @@ from baselines.vo_constraints import (
     feed_tracker,
     gather_neighbors,
     separation_speed_cap,
+    take_over_from,
     urgency_weights,
 )
 from vo_env.noise import NoiseSpec
@@ -376,7 +377,7 @@ class VOShield:
         nb = gather_neighbors(self.tracker.all_estimates(), hosts, x0[:, :2], self.sensing_radius,
                               self.max_neighbors, self._Fk, self._Qk, self._radii, self._active)  # fmt: skip
         if self.take_over_softened:  # full responsibility toward neighbours softened last step
-            nb.active &= ~self._softened[np.where(nb.valid, nb.ids, 0)]
+            take_over_from(nb, self._softened)
         if self.horizon == 1:
             out, status, slack, qp_s = self._one_step(hosts, x0, radius, nb, u_c)
         else:

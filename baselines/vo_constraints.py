@@ -154,6 +154,17 @@ def gather_neighbors(
     )
 
 
+def take_over_from(nb: NeighborSet, softened: np.ndarray) -> None:
+    """Count the neighbours flagged in ``softened`` as not avoiding (in place on ``nb.active``).
+
+    ``softened`` (E,) bool per entity id: agents whose own action was softened (no input met all
+    their rows) on the previous step. They are not doing their reciprocal share, so the host
+    takes the full correction toward them (:meth:`VOConstraintBuilder.rows` shares only with
+    ``nb.active``), as toward obstacles and finished agents. Shared by the VO-MPC and the shield.
+    """
+    nb.active &= ~softened[np.where(nb.valid, nb.ids, 0)]
+
+
 def check_braking_share(value: float) -> float:
     """``braking_share`` of the VO-MPC and the shield: a number in [0, 1] (0: no speed cap)."""
     if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)) \

@@ -55,9 +55,13 @@ from baselines.vo_constraints import (
     feed_tracker,
     gather_neighbors,
     separation_speed_cap,
+    take_over_from,
     urgency_weights,
 )
 from vo_env.noise import NoiseSpec
+
+#: A plan whose largest slack exceeds this (m/s) counts as softened (:func:`take_over_from`).
+SOFTENED_SLACK = 1e-6
 
 #: DAQP settings of the softened phase (zero Hessian on the slacks): a fixed proximal weight of 1
 #: solves it ~10x faster than the automatic default, to ~1e-5 in u. It can stall (once in 30,000
@@ -99,6 +103,8 @@ class MPCBase(Policy):
     """
 
     rows_per_neighbor = 1
+    #: full responsibility toward neighbours softened on the previous step (VO-MPC option)
+    take_over_softened = False
 
     def __init__(
         self,
@@ -201,6 +207,7 @@ class MPCBase(Policy):
         n_entities = env.scenario.n_agents + env.scenario.n_obstacles
         self._radii = np.zeros(n_entities)
         self._active = np.zeros(n_entities, dtype=bool)
+        self._softened = np.zeros(n_entities, dtype=bool)  # agents whose plan was softened last step
         self.plans: dict[int, np.ndarray] = {}  # agent index -> (N+1, 4) previous nominal plan
         self.inputs: dict[int, np.ndarray] = {}  # agent index -> (N, 2) previous plan's inputs
 
@@ -220,6 +227,8 @@ class MPCBase(Policy):
         nb = gather_neighbors(self.tracker.all_estimates(), hosts, x0[:, :2], self.sensing_radius,
                               self.max_neighbors, self._pred_Fk, self._pred_Qk, self._radii,
                               self._active)  # fmt: skip
+        if self.take_over_softened:  # full responsibility toward neighbours softened last step
+            take_over_from(nb, self._softened)
         self._row_weights = None  # (A, K) set by _rows when it scales the rows
         G, h, valid = self._rows(hosts, host, radius, nb)  # (A, K, N, S, 4), (A, K, N, S), (A, K)
         caps = self._speed_caps(x0, radius, nb)  # (A,) m/s per axis, or None
@@ -260,6 +269,8 @@ class MPCBase(Policy):
                 "neighbors": int(counts[row]),
             }
         self.last_info = info
+        self._softened[:] = False
+        self._softened[hosts] = [info[a]["fallback"] or info[a]["slack"] > SOFTENED_SLACK for a in agents]
         return actions
 
     # ------------------------------------------------------------------ pieces
@@ -338,6 +349,14 @@ class VOMPC(MPCBase):
             is (:func:`~baselines.vo_constraints.separation_speed_cap`). The cap is a hard bound
             (never softened, relaxed only to what braking reaches), so an agent cannot sprint
             into a crowd whose VO rows it can no longer all meet (circle24, README).
+        take_over_softened: toward a neighbour whose plan was softened on the previous step
+            (largest slack above :data:`SOFTENED_SLACK`, or a solver fallback) take the full
+            correction instead of the reciprocal share (default on;
+            :func:`~baselines.vo_constraints.take_over_from`): it is not doing its half. The
+            planner plans the whole team in one call, so this is its own record of the previous
+            step (a decentralised deployment would broadcast one bit per agent). circle24, the
+            two crowd contacts of the 100-seed cells (noise 0.25 seed 7, noise 4 seed 92): 0.175
+            and 0.173 m without it, 0.253 and 0.370 m with it.
         The defaults were chosen by measurement on the paper's scenario 4 (README).
         **kwargs: see :class:`MPCBase`.
     """
@@ -357,8 +376,12 @@ class VOMPC(MPCBase):
         slack_urgency: float = DEFAULT_SLACK_URGENCY,
         position_delta: float | None = None,
         braking_share: float = DEFAULT_BRAKING_SHARE,
+        take_over_softened: bool = True,
         **kwargs: Any,
     ) -> None:
+        if not isinstance(take_over_softened, (bool, np.bool_)):
+            raise ValueError(f"take_over_softened must be True or False, got {take_over_softened!r}")
+        self.take_over_softened = bool(take_over_softened)
         self.slack_urgency = check_slack_urgency(slack_urgency)
         self.braking_share = check_braking_share(braking_share)
         self._builder_options = dict(delta=delta, mode=mode, kappa_cov=kappa_cov, time_horizon=time_horizon,
@@ -377,6 +400,8 @@ class VOMPC(MPCBase):
         out = {**super().settings(), **self._builder_options, "slack_urgency": self.slack_urgency}
         if self.braking_share:  # the key only when on, so cells of runs without the cap keep theirs
             out["braking_share"] = self.braking_share
+        if self.take_over_softened:  # likewise
+            out["take_over_softened"] = True
         return out
 
     def reset(self, env, seed=None) -> None:

@@ -131,6 +131,35 @@ def test_slack_urgency_changes_only_softened_steps():
     assert hard_steps > 10  # the comparison covered real encounters, not just the start
 
 
+def test_take_over_changes_nothing_until_a_plan_is_softened():
+    """With nobody softened the option is inert (same actions); after the first softened step it
+    records exactly the softened agents and changes the plans of their neighbours."""
+    env = vo_env.parallel_env("paper4", noise_scale=4.0)
+    on, off = make_policy("vo-mpc"), make_policy("vo-mpc", take_over_softened=False)
+    assert on.settings()["take_over_softened"] is True and "take_over_softened" not in off.settings()
+    obs, infos = env.reset(seed=5)
+    on.reset(env, 5)
+    off.reset(env, 5)
+    softened_at = None
+    for step in range(200):
+        u_on, u_off = on.act(obs, infos), off.act(obs, infos)
+        if softened_at is None:
+            for a in u_on:  # inert so far: nobody was softened on an earlier step
+                np.testing.assert_array_equal(u_on[a], u_off[a])
+            flagged = {a for a, t in on.last_info.items() if t["fallback"] or t["slack"] > 1e-6}
+            assert {a for a in u_on if on._softened[env.agent_name_mapping[a]]} == flagged
+            if flagged:
+                softened_at = step
+        elif any(not np.array_equal(u_on[a], u_off[a]) for a in u_on):
+            break  # a neighbour of a softened agent took the full correction
+        obs, _, _, _, infos = env.step(u_on)
+    else:
+        pytest.fail(f"no difference within 200 steps (first softened step {softened_at})")
+    assert softened_at is not None and softened_at > 10
+    with pytest.raises(ValueError, match="take_over_softened"):
+        make_policy("vo-mpc", take_over_softened=1)
+
+
 def test_paper_mode_and_det_mpc_run_and_report_slack():
     for name in ("vo-mpc-paper", "det-mpc"):
         row = run_episode(vo_env.parallel_env("paper1", max_steps=120), make_policy(name), 0)
