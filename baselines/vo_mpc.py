@@ -351,12 +351,13 @@ class VOMPC(MPCBase):
             into a crowd whose VO rows it can no longer all meet (circle24, README).
         take_over_softened: toward a neighbour whose plan was softened on the previous step
             (largest slack above :data:`SOFTENED_SLACK`, or a solver fallback) take the full
-            correction instead of the reciprocal share (default on;
-            :func:`~baselines.vo_constraints.take_over_from`): it is not doing its half. The
-            planner plans the whole team in one call, so this is its own record of the previous
-            step (a decentralised deployment would broadcast one bit per agent). circle24, the
-            two crowd contacts of the 100-seed cells (noise 0.25 seed 7, noise 4 seed 92): 0.175
-            and 0.173 m without it, 0.253 and 0.370 m with it.
+            correction instead of the reciprocal share (:func:`~baselines.vo_constraints.
+            take_over_from`; the shield's default). Off by default, from 100-seed cells (noise
+            0.25 / 1 / 4): it removed the two circle24 crowd contacts of the default (seed 7 at
+            0.25: 0.175 -> 0.253 m; seed 92 at 4: 0.173 -> 0.370 m) but made others, 2 / 0 / 3
+            collisions against 1 / 0 / 1 (paper4, paper1-3, crossing8, mixed-radii and fast-swap
+            at every level and movers6 at 0.25 and 1: none either way). A plan softened anywhere
+            in its 25 steps counts, so in a crowd most neighbours lose their half at once.
         The defaults were chosen by measurement on the paper's scenario 4 (README).
         **kwargs: see :class:`MPCBase`.
     """
@@ -376,7 +377,7 @@ class VOMPC(MPCBase):
         slack_urgency: float = DEFAULT_SLACK_URGENCY,
         position_delta: float | None = None,
         braking_share: float = DEFAULT_BRAKING_SHARE,
-        take_over_softened: bool = True,
+        take_over_softened: bool = False,
         **kwargs: Any,
     ) -> None:
         if not isinstance(take_over_softened, (bool, np.bool_)):

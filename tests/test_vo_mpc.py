@@ -135,7 +135,7 @@ def test_take_over_changes_nothing_until_a_plan_is_softened():
     """With nobody softened the option is inert (same actions); after the first softened step it
     records exactly the softened agents and changes the plans of their neighbours."""
     env = vo_env.parallel_env("paper4", noise_scale=4.0)
-    on, off = make_policy("vo-mpc"), make_policy("vo-mpc", take_over_softened=False)
+    on, off = make_policy("vo-mpc", take_over_softened=True), make_policy("vo-mpc")
     assert on.settings()["take_over_softened"] is True and "take_over_softened" not in off.settings()
     obs, infos = env.reset(seed=5)
     on.reset(env, 5)
