@@ -31,7 +31,7 @@ Reciprocal share (``responsibility < 1``, default 0.5 as in the VO-MPC)
     agents do (``take_over_softened``, default on). Without it, two agents that meet in a crowd
     each wait for the other's half while one of them is softened, and close in at the
     reciprocal rate: ppo_mix_hold (trained without the shield) on circle6, seed 68, closed from
-    0.72 m at 2.9 m/s to contact (0.152 m) with both softened for 7 steps. The shield filters
+    0.72 m at 2.9 m/s to contact (0.152 m) with both softened for 8 steps (34-41). The shield filters
     the whole team in one call, so this is its own telemetry of the previous step (a
     decentralised deployment would broadcast one bit per agent). Measured with the one-step
     filter (noise 1, seeds 0-99, collisions on circle6 / crossing8 / movers6, README):
@@ -105,6 +105,7 @@ from baselines.vo_constraints import (
     DEFAULT_TIME_HORIZON,
     VOConstraintBuilder,
     check_braking_share,
+    check_flag,
     check_slack_urgency,
     feed_tracker,
     gather_neighbors,
@@ -264,12 +265,8 @@ class VOShield:
         take_over_softened: bool = True,
     ) -> None:
         self.braking_share = check_braking_share(braking_share)
-        if not isinstance(take_over_softened, (bool, np.bool_)):
-            raise ValueError(f"take_over_softened must be True or False, got {take_over_softened!r}")
-        self.take_over_softened = bool(take_over_softened)
-        if not isinstance(sight_limit, (bool, np.bool_)):
-            raise ValueError(f"sight_limit must be True or False, got {sight_limit!r}")
-        self.sight_limit = bool(sight_limit)
+        self.take_over_softened = check_flag("take_over_softened", take_over_softened)
+        self.sight_limit = check_flag("sight_limit", sight_limit)
         self.slack_urgency = check_slack_urgency(slack_urgency)
         if time_horizon is None:
             time_horizon = SHIELD_TIME_HORIZON if horizon == 1 else PREDICTIVE_TIME_HORIZON

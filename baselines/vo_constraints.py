@@ -15,6 +15,7 @@ and masked, so the cost per agent does not grow with the team size.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -138,8 +139,7 @@ def gather_neighbors(
         vel = c0.reshape(-1, 16) @ kron.T
         vel += Qk[1:, 2:, 2:].reshape(-1)
         vel_cov.reshape(A * k_max, N1 - 1, 2, 2)[slot] = vel.reshape(-1, N1 - 1, 2, 2)
-        f0 = Fk[0, :2]  # (2, 4)
-        pos_cov.reshape(A * k_max, 2, 2)[slot] = np.einsum("ia,jab,kb->jik", f0, c0, f0) + Qk[0, :2, :2]
+        pos_cov.reshape(A * k_max, 2, 2)[slot] = c0[:, :2, :2] + Qk[0, :2, :2]  # F^0 = I
     # park empty slots far away so the geometry stays finite and never binds
     mean[~valid, :, 0] = host_pos[np.nonzero(~valid)[0], 0, None] + _FAR
     safe = np.where(valid, ids, 0)
@@ -163,6 +163,13 @@ def take_over_from(nb: NeighborSet, softened: np.ndarray) -> None:
     ``nb.active``), as toward obstacles and finished agents. Shared by the VO-MPC and the shield.
     """
     nb.active &= ~softened[np.where(nb.valid, nb.ids, 0)]
+
+
+def check_flag(name: str, value: Any) -> bool:
+    """A True/False option of the VO-MPC or the shield (``ValueError`` naming it otherwise)."""
+    if not isinstance(value, (bool, np.bool_)):
+        raise ValueError(f"{name} must be True or False, got {value!r}")
+    return bool(value)
 
 
 def check_braking_share(value: float) -> float:

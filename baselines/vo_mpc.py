@@ -51,6 +51,7 @@ from baselines.vo_constraints import (
     DEFAULT_TIME_HORIZON,
     VOConstraintBuilder,
     check_braking_share,
+    check_flag,
     check_slack_urgency,
     feed_tracker,
     gather_neighbors,
@@ -269,8 +270,9 @@ class MPCBase(Policy):
                 "neighbors": int(counts[row]),
             }
         self.last_info = info
-        self._softened[:] = False
-        self._softened[hosts] = [info[a]["fallback"] or info[a]["slack"] > SOFTENED_SLACK for a in agents]
+        if self.take_over_softened:  # remember who was softened, for the next step
+            self._softened[:] = False
+            self._softened[hosts] = [info[a]["fallback"] or info[a]["slack"] > SOFTENED_SLACK for a in agents]
         return actions
 
     # ------------------------------------------------------------------ pieces
@@ -380,9 +382,7 @@ class VOMPC(MPCBase):
         take_over_softened: bool = False,
         **kwargs: Any,
     ) -> None:
-        if not isinstance(take_over_softened, (bool, np.bool_)):
-            raise ValueError(f"take_over_softened must be True or False, got {take_over_softened!r}")
-        self.take_over_softened = bool(take_over_softened)
+        self.take_over_softened = check_flag("take_over_softened", take_over_softened)
         self.slack_urgency = check_slack_urgency(slack_urgency)
         self.braking_share = check_braking_share(braking_share)
         self._builder_options = dict(delta=delta, mode=mode, kappa_cov=kappa_cov, time_horizon=time_horizon,
