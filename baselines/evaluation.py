@@ -92,7 +92,19 @@ def run_episode(env, policy, seed: int, log_markers: bool = False) -> dict[str, 
 _WORKER: dict[str, Any] = {}
 
 
+def one_blas_thread() -> None:
+    """Limit this process's BLAS (OpenBLAS/MKL) to one thread.
+
+    For worker processes: W workers on W cores, each with a multi-threaded BLAS, oversubscribe
+    the machine (NumPy's OpenBLAS uses every core for the planner's larger products by default).
+    """
+    from threadpoolctl import threadpool_limits
+
+    threadpool_limits(limits=1, user_api="blas")
+
+
 def _worker_init(spec: EvalSpec) -> None:
+    one_blas_thread()
     _WORKER["env"] = spec.make_env()
     _WORKER["policy"] = spec.make_policy()
 

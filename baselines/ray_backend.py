@@ -42,8 +42,9 @@ def run_on_ray(spec, todo: list[tuple[int, int]], workers: int, address: str | N
 
 
 def _run_chunk(spec, items: list[tuple[int, int]]) -> list[tuple[int, dict]]:
-    from baselines.evaluation import run_episode
+    from baselines.evaluation import one_blas_thread, run_episode
 
+    one_blas_thread()
     env, policy = spec.make_env(), spec.make_policy()
     out = []
     for index, seed in items:

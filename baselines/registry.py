@@ -31,7 +31,7 @@ def _vo_mpc(**kw):
 
 #: The paper's Problem 2 as published (only erf -> erfinv corrected): both half-planes, the
 #: host-only kappa, the untruncated cone, full responsibility, no radius inflation, no speed cap,
-#: one Kalman filter per neighbour.
+#: one Kalman filter per neighbour, the K nearest neighbours.
 PAPER_LITERAL = {
     "mode": "paper",
     "kappa_cov": "paper",
@@ -42,6 +42,8 @@ PAPER_LITERAL = {
     "braking_share": 0.0,
     "quiet_accel_psd": None,  # one CV Kalman filter per neighbour, as in the paper
     "passive_accel_psd": None,
+    "passive_position_delta": None,
+    "neighbor_lookahead": 0.0,  # the K nearest neighbours
 }
 
 

@@ -19,7 +19,15 @@ from typing import Any
 
 import numpy as np
 
-from vo_env.geometry import Cone, choose_side, collision_cone, kappa, side_normal, truncated_half_plane
+from vo_env.geometry import (
+    Cone,
+    choose_side,
+    closest_approach,
+    collision_cone,
+    kappa,
+    side_normal,
+    truncated_half_plane,
+)
 from vo_env.noise import NoiseSpec
 
 MODES = ("one-sided", "paper")
@@ -52,6 +60,17 @@ CAP_FLOOR = 0.0
 #: distance, m), so a problem that cannot meet every row gives up far neighbours' rows first.
 #: VO-MPC, paper4, noise 4, seeds 0-199: 3 collisions (all grazes >= 0.192 m) against 6 with 0.
 DEFAULT_SLACK_URGENCY = 0.3  # m
+#: The VO-MPC constrains the K neighbours that come closest within this look-ahead (s) at their
+#: current estimated velocities, not the K nearest now: in circle24 the two crowd contacts of the
+#: K nearest were an agent closing at 1.5-1.7 m/s that entered the host's eight slots only 0.65 m
+#: (0.4 s) before contact, the slots filled by nearer agents of the crowd (README).
+DEFAULT_NEIGHBOR_LOOKAHEAD = 0.5  # s
+#: The VO-MPC's position inflation toward neighbours that do not avoid (movers, finished agents)
+#: uses this risk level instead of delta. The estimation error of a track is correlated over an
+#: encounter (a mover's stayed 2-3 sigma off for 10-20 steps in both contacts of movers6 at noise
+#: 4), so the per-step quantile is in effect a per-encounter one, and toward these the host alone
+#: must make the clearance.
+DEFAULT_PASSIVE_POSITION_DELTA = 0.003
 #: A neighbour is "ahead" when its centre lies within 60 degrees of the host's velocity.
 AHEAD_COS = 0.5
 
@@ -93,8 +112,14 @@ def gather_neighbors(
     Qk: np.ndarray,
     radii: np.ndarray,
     active: np.ndarray,
+    host_vel: np.ndarray | None = None,
+    lookahead: float = 0.0,
 ) -> NeighborSet:
-    """The ``k_max`` nearest tracked neighbours of each host within ``sensing_radius``.
+    """The ``k_max`` most pressing tracked neighbours of each host within ``sensing_radius``.
+
+    Neighbours are ranked by the closest centre distance they come to within ``lookahead``
+    seconds, both moving at their current (estimated) velocities
+    (:func:`vo_env.geometry.closest_approach`); ``lookahead = 0`` ranks by distance now (the K nearest).
 
     Args:
         estimates: the tracker's ``all_estimates()``: observers (T,), targets (T,), means (T, 4),
@@ -102,6 +127,8 @@ def gather_neighbors(
         hosts: (A,) agent ids of the hosts; host_pos: (A, 2) their positions (m).
         Fk, Qk: (N+1, 4, 4) constant-velocity transition powers and accumulated noise.
         radii, active: per entity id lookups (E,) of radius (m) and "also avoids".
+        host_vel: (A, 2) the hosts' velocities (m/s); needed when ``lookahead > 0``.
+        lookahead: s, >= 0.
     """
     obs, tgt, means, covs = estimates
     A, N1 = len(hosts), Fk.shape[0]
@@ -113,7 +140,13 @@ def gather_neighbors(
     d[keep] = np.linalg.norm(means[keep, :2] - host_pos[rows[keep]], axis=1)
     keep &= d <= sensing_radius
     sel = np.flatnonzero(keep)
-    order = sel[np.lexsort((d[sel], rows[sel]))]  # by host row, then distance
+    key = d[sel]
+    if lookahead > 0:
+        if host_vel is None:
+            raise ValueError("gather_neighbors: lookahead > 0 needs host_vel")
+        r = rows[sel]
+        key = closest_approach(means[sel, :2] - host_pos[r], host_vel[r] - means[sel, 2:], lookahead)
+    order = sel[np.lexsort((key, rows[sel]))]  # by host row, then rank key
     r_sorted = rows[order]
     starts = np.searchsorted(r_sorted, np.arange(A))
     rank = np.arange(len(order)) - starts[r_sorted]
@@ -152,6 +185,14 @@ def gather_neighbors(
         radii=np.where(valid, radii[safe], 0.0),
         active=valid & active[safe],
     )
+
+
+def check_lookahead(value: float) -> float:
+    """The neighbour-ranking look-ahead in s (finite, >= 0); ValueError naming it otherwise."""
+    number = isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, bool)
+    if not number or not np.isfinite(value) or value < 0:
+        raise ValueError(f"neighbor_lookahead must be a finite number of seconds >= 0, got {value!r}")
+    return float(value)
 
 
 def take_over_from(nb: NeighborSet, softened: np.ndarray) -> None:
@@ -288,6 +329,8 @@ class VOConstraintBuilder:
         head_on_band: one-sided mode: collision courses whose miss distance is below this
             fraction of the combined radius pass on the right (:func:`choose_side`).
         position_delta: the risk level of the position inflation (default: ``delta``).
+        passive_position_delta: the same toward neighbours that do not avoid (movers, finished
+            agents; default: ``position_delta``).
     """
 
     def __init__(
@@ -303,6 +346,7 @@ class VOConstraintBuilder:
         responsibility: float = 1.0,
         head_on_band: float = 0.0,
         position_delta: float | None = None,
+        passive_position_delta: float | None = None,
     ) -> None:
         if mode not in MODES:
             raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
@@ -328,6 +372,11 @@ class VOConstraintBuilder:
         if position_delta is not None and not 0.0 < float(position_delta) < 1.0:
             raise ValueError(f"position_delta must be in (0, 1) or None, got {position_delta!r}")
         self.position_delta = self.delta if position_delta is None else float(position_delta)
+        if passive_position_delta is not None and not 0.0 < float(passive_position_delta) < 1.0:
+            raise ValueError(
+                f"passive_position_delta must be in (0, 1) or None, got {passive_position_delta!r}")
+        self.passive_position_delta = (self.position_delta if passive_position_delta is None
+                                       else float(passive_position_delta))  # fmt: skip
         self.rows_per_neighbor = 2 if mode == "paper" else 1
         step_v = noise.step_covariance(self.dt)[2:, 2:]
         self._self_v = noise.self_measurement_covariance()[2:, 2:]
@@ -370,7 +419,10 @@ class VOConstraintBuilder:
         if self.position_uncertainty:
             p0 = p_ij[:, :, 0]
             dirn = p0 / np.maximum(np.linalg.norm(p0, axis=-1, keepdims=True), 1e-12)
-            r = r + kappa(dirn, self._host_pos_cov + nb.pos_cov, self.position_delta)
+            pos_delta = self.position_delta
+            if self.passive_position_delta != self.position_delta:
+                pos_delta = np.where(nb.active, self.position_delta, self.passive_position_delta)
+            r = r + kappa(dirn, self._host_pos_cov + nb.pos_cov, pos_delta)
         r = np.broadcast_to(r[:, :, None], (A, K, N))
         if self.kappa_cov == "relative":
             host_v = self._self_v + np.arange(1, N + 1)[:, None, None] * self._step_v  # (N, 2, 2)

@@ -44,6 +44,8 @@ from baselines.vo_constraints import (
     DEFAULT_BRAKING_SHARE,
     DEFAULT_HEAD_ON_BAND,
     DEFAULT_MAX_NEIGHBORS,
+    DEFAULT_NEIGHBOR_LOOKAHEAD,
+    DEFAULT_PASSIVE_POSITION_DELTA,
     DEFAULT_RESPONSIBILITY,
     DEFAULT_SAFETY_MARGIN,
     DEFAULT_SENSING_RADIUS,
@@ -52,6 +54,7 @@ from baselines.vo_constraints import (
     VOConstraintBuilder,
     check_braking_share,
     check_flag,
+    check_lookahead,
     check_slack_urgency,
     feed_tracker,
     gather_neighbors,
@@ -79,7 +82,10 @@ class MPCBase(Policy):
     Args:
         horizon: N, steps. Q, R: weights (4x4, 2x2 or diagonals). v_max: m/s per axis.
         sensing_radius: only neighbours whose estimated centre is this close count, m.
-        max_neighbors: K, the number of (nearest) neighbours constrained per agent.
+        max_neighbors: K, the number of neighbours constrained per agent.
+        neighbor_lookahead: s; the K neighbours are those that come closest within this time at
+            their current estimated velocities (:func:`vo_env.geometry.closest_approach`);
+            0: the K nearest now.
         solver: ``"dense"`` (condensed QP + DAQP, default) or ``"cvxpy"`` (CVXPY + Clarabel).
         tracker: ``"batch"`` (vectorised KF, default) or ``"filterpy"`` (one filterpy KF each).
         accel_psd: the Kalman filters' unknown-acceleration spectral density, m^2/s^3
@@ -124,8 +130,10 @@ class MPCBase(Policy):
         separate_slack_steps: int = 8,
         quiet_accel_psd: float | None = None,
         passive_accel_psd: float | None = 0.0,
+        neighbor_lookahead: float = 0.0,
     ) -> None:
         super().__init__()
+        self.neighbor_lookahead = check_lookahead(neighbor_lookahead)
         self.quiet_accel_psd = optional_psd("quiet_accel_psd", quiet_accel_psd)
         self.passive_accel_psd = optional_psd("passive_accel_psd", passive_accel_psd)
         if isinstance(separate_slack_steps, bool) or not isinstance(separate_slack_steps, (int, np.integer)) \
@@ -170,6 +178,8 @@ class MPCBase(Policy):
             "rho": self.rho,
             "separate_slack_steps": self.separate_slack_steps,
             **tracker_settings(self.quiet_accel_psd, self.passive_accel_psd),
+            # the key only when on, so cells recorded before the option existed keep theirs
+            **({"neighbor_lookahead": self.neighbor_lookahead} if self.neighbor_lookahead else {}),
         }
 
     # ------------------------------------------------------------------ episode set-up
@@ -227,7 +237,7 @@ class MPCBase(Policy):
         host = self._host_predictions(hosts, x0)
         nb = gather_neighbors(self.tracker.all_estimates(), hosts, x0[:, :2], self.sensing_radius,
                               self.max_neighbors, self._pred_Fk, self._pred_Qk, self._radii,
-                              self._active)  # fmt: skip
+                              self._active, x0[:, 2:], self.neighbor_lookahead)  # fmt: skip
         if self.take_over_softened:  # full responsibility toward neighbours softened last step
             take_over_from(nb, self._softened)
         self._row_weights = None  # (A, K) set by _rows when it scales the rows
@@ -344,6 +354,12 @@ class VOMPC(MPCBase):
             weighted by clip(slack_urgency / gap, 1, 20) (gap: estimated surface distance), so
             the violation goes to the least urgent neighbours (default 0.3; 0: equal weights).
         position_delta: risk level of the position inflation (default: ``delta``).
+        passive_position_delta: the same toward neighbours that do not avoid (movers, finished
+            agents), which the host alone must clear (default 0.003,
+            :data:`~baselines.vo_constraints.DEFAULT_PASSIVE_POSITION_DELTA`; None: ``position_delta``).
+        neighbor_lookahead: s, the K neighbours constrained are those that come closest within
+            this time (default 0.5 s, :data:`~baselines.vo_constraints.DEFAULT_NEIGHBOR_LOOKAHEAD`;
+            0: the K nearest, as the paper and the deterministic MPC).
         braking_share: speed-and-separation cap (default 0.5; 0 disables): while a neighbour is
             ahead (within 60 degrees of the heading) at an estimated surface gap g, each axis of
             the planned velocity is capped at ``sqrt(2 braking_share a_max g)``, the speed from
@@ -378,8 +394,10 @@ class VOMPC(MPCBase):
         head_on_band: float = DEFAULT_HEAD_ON_BAND,
         slack_urgency: float = DEFAULT_SLACK_URGENCY,
         position_delta: float | None = None,
+        passive_position_delta: float | None = DEFAULT_PASSIVE_POSITION_DELTA,
         braking_share: float = DEFAULT_BRAKING_SHARE,
         take_over_softened: bool = False,
+        neighbor_lookahead: float = DEFAULT_NEIGHBOR_LOOKAHEAD,
         **kwargs: Any,
     ) -> None:
         self.take_over_softened = check_flag("take_over_softened", take_over_softened)
@@ -389,10 +407,12 @@ class VOMPC(MPCBase):
                                      safety_margin=safety_margin, position_uncertainty=position_uncertainty,
                                      responsibility=responsibility, head_on_band=head_on_band,
                                      position_delta=position_delta)  # fmt: skip
+        if passive_position_delta is not None:  # the key only when set (identity of older cells)
+            self._builder_options["passive_position_delta"] = passive_position_delta
         # validate now (clear errors at construction), rebuilt with the env's noise at reset
         probe = VOConstraintBuilder(NoiseSpec(), 0.05, **self._builder_options)
         self.rows_per_neighbor = probe.rows_per_neighbor
-        super().__init__(**kwargs)
+        super().__init__(neighbor_lookahead=neighbor_lookahead, **kwargs)
         self.delta, self.mode = float(delta), mode
         if mode == "paper":
             self.name = "vo-mpc-paper"

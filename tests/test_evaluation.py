@@ -37,6 +37,20 @@ def test_ray_gives_the_serial_results():
     assert _strip(serial) == _strip(on_ray)
 
 
+def test_worker_processes_use_one_blas_thread():
+    """Each worker limits its BLAS to one thread (W workers on W cores would oversubscribe)."""
+    code = ("import numpy, threadpoolctl\n"
+            "from baselines.evaluation import one_blas_thread\n"
+            "one_blas_thread()\n"
+            "blas = [p for p in threadpoolctl.threadpool_info() if p['user_api'] == 'blas']\n"
+            "assert blas, 'NumPy reports no BLAS'\n"
+            "print(sorted({p['num_threads'] for p in blas}))\n")  # fmt: skip
+    root = Path(__file__).resolve().parents[1]
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, cwd=root,
+                         env={"OPENBLAS_NUM_THREADS": "2", "PATH": ""})  # fmt: skip
+    assert out.stdout.strip() == "[1]"
+
+
 def test_skip_and_on_result_support_resuming():
     seen = []
     rows = evaluate(EvalSpec("goal", {"scenario": "paper1", "max_steps": 10}), 4, skip={0, 2},

@@ -15,6 +15,7 @@ from vo_env.geometry import (
     Cone,
     choose_side,
     clearance,
+    closest_approach,
     collision_cone,
     in_cone,
     kappa,
@@ -587,3 +588,37 @@ def test_kappa_matches_the_quadratic_form():
     q = np.einsum("...i,...ij,...j->...", n, cov, n)
     want = norm.ppf(1 - 0.1) * np.sqrt(q)
     assert np.allclose(kappa(n, cov, 0.1), want, rtol=1e-12, atol=0.0)
+
+
+# ---------------------------------------------------------------- closest approach
+def test_closest_approach_hand_cases():
+    # neighbour 1 m ahead on x, host closing at 1 m/s with a 0.3 m lateral offset: passes 0.3 m
+    # away at t = 1 s
+    p, v = np.array([1.0, 0.3]), np.array([1.0, 0.0])
+    assert closest_approach(p, v, 2.0) == pytest.approx(0.3)
+    assert closest_approach(p, v, 0.5) == pytest.approx(math.hypot(0.5, 0.3))  # not there yet
+    assert closest_approach(p, v, 0.0) == pytest.approx(math.hypot(1.0, 0.3))  # now
+    assert closest_approach(p, -v, 2.0) == pytest.approx(math.hypot(1.0, 0.3))  # moving apart
+    assert closest_approach(p, np.zeros(2), 2.0) == pytest.approx(math.hypot(1.0, 0.3))
+    assert closest_approach(np.zeros(2), v, 2.0) == 0.0
+    assert closest_approach([2.0, 0.0], [1.0, 0.0]) == 0.0  # default: no time limit
+
+
+@PROPS
+@given(p=vec, v=vec, horizon=st.floats(0.0, 10.0))
+def test_closest_approach_is_the_minimum_over_time(p: np.ndarray, v: np.ndarray, horizon: float) -> None:
+    got = closest_approach(p, v, horizon)
+    times = np.linspace(0.0, horizon, 2001)
+    sampled = np.linalg.norm(p[None] - times[:, None] * v[None], axis=1)
+    assert got <= sampled.min() + 1e-9  # no sampled time comes closer
+    assert got >= sampled.min() - np.linalg.norm(v) * horizon / 2000 - 1e-9  # and one is as close
+    assert got <= np.linalg.norm(p) + 1e-12
+
+
+def test_closest_approach_vectorised():
+    rng = np.random.default_rng(5)
+    p, v = rng.normal(size=(4, 3, 2)), rng.normal(size=(4, 3, 2))
+    got = closest_approach(p, v, 1.5)
+    assert got.shape == (4, 3)
+    for idx in np.ndindex(4, 3):
+        assert got[idx] == pytest.approx(float(closest_approach(p[idx], v[idx], 1.5)), abs=1e-15)

@@ -121,6 +121,49 @@ def test_vo_mpc_plans_respect_the_cap():
     assert binding > 0  # the cap was active somewhere, so the check above had teeth
 
 
+def test_lookahead_ranks_a_fast_approaching_neighbour_before_a_near_receding_one():
+    """Host at rest at the origin, one slot: A is 0.5 m away and leaving at 1 m/s, B 1.2 m away
+    and coming straight at it at 2 m/s (contact in 0.5 s). By distance now A wins; within a 0.5 s
+    look-ahead B comes to 0.2 m while A only goes away."""
+    dt = 0.05
+    Fk, Qk = cv_horizon(dt, cv_process_noise(dt, NoiseSpec.paper(1.0), 0.1), 2)
+    means = np.array([[0.5, 0.0, 1.0, 0.0], [0.0, 1.2, 0.0, -2.0]])
+    est = (np.zeros(2, int), np.array([1, 2]), means, np.broadcast_to(np.eye(4) * 1e-3, (2, 4, 4)))
+    args = (np.array([0]), np.zeros((1, 2)), 2.0, 1, Fk, Qk, np.full(3, 0.1), np.ones(3, bool))
+    assert gather_neighbors(est, *args).ids[0, 0] == 1
+    assert gather_neighbors(est, *args, np.zeros((1, 2)), 0.5).ids[0, 0] == 2
+    with pytest.raises(ValueError, match="host_vel"):
+        gather_neighbors(est, *args, None, 0.5)
+
+
+def test_passive_position_delta_inflates_only_toward_neighbours_that_do_not_avoid():
+    """Mirror-image neighbours ahead, one active and one passive: the passive risk level changes
+    only the passive neighbour's row, and a smaller one widens its cone, so the host's planned
+    velocity misses that row by more."""
+    from baselines.vo_constraints import VOConstraintBuilder
+
+    nb = neighbours([[1.0, 0.3], [1.0, -0.3]], [0.1, 0.1])  # both ahead of the host
+    nb.active[0, 1] = False
+    host = np.zeros((1, 2, 4))
+    host[0, :, 2] = [0.0, 0.5]  # the host at the origin, planned to move toward +x
+    mean = np.repeat(nb.mean, 2, axis=2)
+    nb = NeighborSet(ids=nb.ids, valid=nb.valid, mean=mean, pos_cov=nb.pos_cov * 0.01,
+                     vel_cov=np.broadcast_to(np.eye(2) * 0.01, (1, 2, 1, 2, 2)), radii=nb.radii,
+                     active=nb.active)  # fmt: skip
+    rows = {}
+    for ppd in (None, 0.01):
+        builder = VOConstraintBuilder(NoiseSpec.paper(1.0), 0.05, passive_position_delta=ppd)
+        builder.reset(1, 2)
+        rows[ppd] = builder.rows(np.array([0]), host, np.array([0.1]), nb)
+    for k in (0, 1):  # normals, right-hand sides of the active neighbour: unchanged
+        assert np.array_equal(rows[None][k][0, 0], rows[0.01][k][0, 0])
+    v = host[0, 1, 2:]
+    deficit = {ppd: rows[ppd][1][0, 1, 0, 0] - rows[ppd][0][0, 1, 0, 0] @ v for ppd in rows}
+    assert deficit[0.01] > deficit[None] + 0.02  # cone half-angle asin(r / d), r larger by ~0.1 m
+    with pytest.raises(ValueError, match="passive_position_delta"):
+        VOConstraintBuilder(NoiseSpec.paper(1.0), 0.05, passive_position_delta=1.0)
+
+
 def test_braking_share_option():
     assert "braking_share" in make_policy("vo-mpc").settings()
     assert "braking_share" not in make_policy("vo-mpc", braking_share=0.0).settings()
@@ -132,10 +175,11 @@ def test_braking_share_option():
 
 @settings(max_examples=40, deadline=None)
 @given(seed=st.integers(0, 2**31 - 1), n=st.integers(1, 12), k_max=st.integers(1, 6),
-       horizon=st.integers(1, 8))
-def test_gather_neighbors_matches_a_plain_loop(seed, n, k_max, horizon):
-    """Per host: the k_max nearest tracked targets within the sensing radius, nearest first, each
-    predicted with F^k m and F^k c F^k' + Q_k (the blocks the rows use); empty slots invalid."""
+       horizon=st.integers(1, 8), lookahead=st.sampled_from([0.0, 0.5, 2.0]))
+def test_gather_neighbors_matches_a_plain_loop(seed, n, k_max, horizon, lookahead):
+    """Per host: the k_max tracked targets within the sensing radius that come closest within
+    ``lookahead`` s (0: the nearest now), closest first, each predicted with F^k m and
+    F^k c F^k' + Q_k (the blocks the rows use); empty slots invalid."""
     rng = np.random.default_rng(seed)
     dt, radius = 0.05, 2.0
     Fk, Qk = cv_horizon(dt, cv_process_noise(dt, NoiseSpec.paper(1.0), 0.1), horizon)
@@ -147,11 +191,20 @@ def test_gather_neighbors_matches_a_plain_loop(seed, n, k_max, horizon):
     covs = root @ root.transpose(0, 2, 1) + 1e-3 * np.eye(4)
     hosts = rng.permutation(n)[: max(1, n // 2)]
     host_pos = rng.uniform(-2.5, 2.5, (len(hosts), 2))
+    host_vel = rng.normal(size=(len(hosts), 2))
     radii, active = rng.uniform(0.1, 0.3, n), rng.random(n) < 0.5
-    nb = gather_neighbors((obs, tgt, means, covs), hosts, host_pos, radius, k_max, Fk, Qk, radii, active)
+    nb = gather_neighbors((obs, tgt, means, covs), hosts, host_pos, radius, k_max, Fk, Qk, radii, active,
+                          host_vel, lookahead)  # fmt: skip
     for a, host in enumerate(hosts.tolist()):
-        seen = [(np.linalg.norm(means[t, :2] - host_pos[a]), t) for t in np.flatnonzero(obs == host)]
-        near = sorted((d, t) for d, t in seen if d <= radius)[:k_max]
+        near = []
+        for t in np.flatnonzero(obs == host):
+            if np.linalg.norm(means[t, :2] - host_pos[a]) > radius:
+                continue
+            p, w = means[t, :2] - host_pos[a], means[t, 2:] - host_vel[a]  # neighbour relative to host
+            t_min = float(np.clip(-(p @ w) / (w @ w), 0, lookahead))  # when it comes closest
+            times = [0.0] if lookahead == 0 else [0.0, lookahead, t_min]
+            near.append((min(np.linalg.norm(p + s * w) for s in times), t))
+        near = sorted(near)[:k_max]
         assert nb.valid[a].sum() == len(near) and not nb.valid[a, len(near):].any()
         for slot, (_d, t) in enumerate(near):
             assert nb.ids[a, slot] == tgt[t]

@@ -179,6 +179,10 @@ def test_paper_mode_and_det_mpc_run_and_report_slack():
         ({"slack_urgency": -0.1}, "slack_urgency"),
         ({"head_on_band": -1.0}, "head_on_band"),
         ({"position_delta": 1.5}, "position_delta"),
+        ({"passive_position_delta": 0.0}, "passive_position_delta"),
+        ({"neighbor_lookahead": -0.5}, "neighbor_lookahead"),
+        ({"neighbor_lookahead": float("inf")}, "neighbor_lookahead"),
+        ({"neighbor_lookahead": True}, "neighbor_lookahead"),
         ({"passive_accel_psd": -1.0}, "passive_accel_psd"),
     ],
 )

@@ -35,6 +35,7 @@ __all__ = [
     "Cone",
     "choose_side",
     "clearance",
+    "closest_approach",
     "collision_cone",
     "in_cone",
     "kappa",
@@ -190,6 +191,20 @@ def ray_hits_disc(v_ij: ArrayLike, p_ij: ArrayLike, r: ArrayLike) -> BoolArray:
     # For c > 0 both roots share the sign of b (their product c / a > 0), so b > 0 is needed.
     hit = (a > 0.0) & (disc >= 0.0) & (b > 0.0)
     return overlap | hit
+
+
+def closest_approach(p_ij: ArrayLike, v_ij: ArrayLike, horizon: ArrayLike = np.inf) -> FloatArray:
+    """Smallest centre distance ``min |p_ij - t v_ij|`` over ``0 <= t <= horizon`` (s), (...) m.
+
+    Both entities keep their velocities; ``p_ij`` (..., 2) m, ``v_ij`` (..., 2) m/s. Zero
+    relative velocity, or one that moves them apart, gives ``|p_ij|``.
+    """
+    p = _as_vec(p_ij, "p_ij")
+    v = _as_vec(v_ij, "v_ij")
+    vv = _dot(v, v)
+    t = np.clip(_dot(p, v) / np.where(vv > 0.0, vv, 1.0), 0.0, horizon)
+    gap = p - t[..., None] * v
+    return np.hypot(gap[..., 0], gap[..., 1])
 
 
 def kappa(normals: ArrayLike, cov: ArrayLike, delta: ArrayLike) -> FloatArray:
