@@ -4,7 +4,8 @@ Per agent and step, over a horizon of N steps (paper: N = 25, dt = 0.05 s)::
 
     min  sum_k |x_k - xref_k|_Q^2 + |u_k|_R^2          (Q = diag(10, 10, 1, 1), R = I)
     s.t. nominal double-integrator dynamics, |v| <= 10 m/s and |u| <= a_max per axis,
-         for each of the K nearest neighbours j within the sensing radius, k = 1..N:
+         for each of K neighbours j within the sensing radius (those that come closest within
+         ``neighbor_lookahead`` at their estimated velocities), k = 1..N:
              N_k . v_i^k >= N_k . v_j^k + kappa_k - s_j          (s_j >= 0, L1 penalty)
 
 The normals N_k are fixed before each solve from the host's previous plan shifted by one step
@@ -371,7 +372,7 @@ class VOMPC(MPCBase):
             (largest slack above :data:`SOFTENED_SLACK`, or a solver fallback) take the full
             correction instead of the reciprocal share (:func:`~baselines.vo_constraints.
             take_over_from`; the shield's default). Off by default, from 100-seed cells (noise
-            0.25 / 1 / 4): it removed the two circle24 crowd contacts of the default (seed 7 at
+            0.25 / 1 / 4): it removed the two circle24 crowd contacts of the K-nearest default (seed 7 at
             0.25: 0.175 -> 0.253 m; seed 92 at 4: 0.173 -> 0.370 m) but made others, 2 / 0 / 3
             collisions against 1 / 0 / 1 (paper4, paper1-3, crossing8, mixed-radii and fast-swap
             at every level and movers6 at 0.25 and 1: none either way). A plan softened anywhere

@@ -353,6 +353,9 @@ def time_episode(spec: EvalSpec, seed: int) -> dict[str, Any]:
 def run_timing(cfg: Config) -> None:
     from tqdm.auto import tqdm
 
+    from baselines.evaluation import one_blas_thread
+
+    one_blas_thread()  # the planner's time on one core, as benchmark.py measures it
     cells = timing_cells(cfg)
     todo = [(n, c) for n, c in cells if not _timing_path(cfg, c).exists()]
     _log(f"timing: {len(cells)} team sizes, {len(cells) - len(todo)} cached, {len(todo)} to run")
