@@ -93,10 +93,11 @@ _WORKER: dict[str, Any] = {}
 
 
 def one_blas_thread() -> None:
-    """Limit this process's BLAS (OpenBLAS/MKL) to one thread.
+    """Limit this process's BLAS (OpenBLAS/MKL) to one thread, for good.
 
     For worker processes: W workers on W cores, each with a multi-threaded BLAS, oversubscribe
     the machine (NumPy's OpenBLAS uses every core for the planner's larger products by default).
+    The serial path of :func:`evaluate` limits the caller's process only while it runs.
     """
     from threadpoolctl import threadpool_limits
 
@@ -157,11 +158,14 @@ def evaluate(
         elif backend != "local":
             raise ValueError(f"backend must be 'local' or 'ray', got {backend!r}")
         elif workers == 1 or len(todo) <= 1:
+            from threadpoolctl import threadpool_limits
+
             env, policy = spec.make_env(), spec.make_policy()
-            for index, s in todo:
-                row = run_episode(env, policy, s)
-                row["episode"] = index
-                done(index, row)
+            with threadpool_limits(limits=1, user_api="blas"):  # as the workers; restored after
+                for index, s in todo:
+                    row = run_episode(env, policy, s)
+                    row["episode"] = index
+                    done(index, row)
         else:
             # fork is cheapest, but a parent that has loaded torch (a PPO policy) deadlocks its
             # forked children in torch's thread pools: start those workers from a fresh server

@@ -106,6 +106,7 @@ from baselines.vo_constraints import (
     VOConstraintBuilder,
     check_braking_share,
     check_flag,
+    check_lookahead,
     check_slack_urgency,
     feed_tracker,
     gather_neighbors,
@@ -233,6 +234,11 @@ class VOShield:
         take_over_softened: toward a neighbour whose own action was softened (or braking) on
             the previous call, take the full correction instead of the reciprocal share (see
             "Reciprocal share" in the module docstring; default on).
+        neighbor_lookahead: s; constrain the K neighbours that come closest within this time
+            at their estimated velocities (default 0: the K nearest; the VO-MPC's option, 0.5 s
+            there). The comparison's scenes have at most K other entities, so it cannot change
+            them (ppo+shield:ppo_circle6 on movers6, 100 seeds: the same 5 collisions with 0,
+            0.5 and 1 s); it matters in crowds larger than K + 1, where it is not measured.
     """
 
     name = "vo-shield"
@@ -263,9 +269,11 @@ class VOShield:
         sight_limit: bool = True,
         slack_urgency: float = DEFAULT_SLACK_URGENCY,
         take_over_softened: bool = True,
+        neighbor_lookahead: float = 0.0,
     ) -> None:
         self.braking_share = check_braking_share(braking_share)
         self.take_over_softened = check_flag("take_over_softened", take_over_softened)
+        self.neighbor_lookahead = check_lookahead(neighbor_lookahead)
         self.sight_limit = check_flag("sight_limit", sight_limit)
         self.slack_urgency = check_slack_urgency(slack_urgency)
         if time_horizon is None:
@@ -316,6 +324,7 @@ class VOShield:
             **({"sight_limit": True} if self.braking_share and self.sight_limit else {}),
             **({"slack_urgency": self.slack_urgency} if self.slack_urgency else {}),
             **({"take_over_softened": True} if self.take_over_softened else {}),
+            **({"neighbor_lookahead": self.neighbor_lookahead} if self.neighbor_lookahead else {}),
         }
 
     # ------------------------------------------------------------------ episode set-up
@@ -372,7 +381,8 @@ class VOShield:
 
         feed_tracker(self.tracker, hosts, [infos[a]["neighbors"] for a in agents], self._radii, self._active)
         nb = gather_neighbors(self.tracker.all_estimates(), hosts, x0[:, :2], self.sensing_radius,
-                              self.max_neighbors, self._Fk, self._Qk, self._radii, self._active)  # fmt: skip
+                              self.max_neighbors, self._Fk, self._Qk, self._radii, self._active,
+                              x0[:, 2:], self.neighbor_lookahead)  # fmt: skip
         if self.take_over_softened:  # full responsibility toward neighbours softened last step
             take_over_from(nb, self._softened)
         if self.horizon == 1:

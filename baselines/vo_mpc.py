@@ -356,7 +356,8 @@ class VOMPC(MPCBase):
             the violation goes to the least urgent neighbours (default 0.3; 0: equal weights).
         position_delta: risk level of the position inflation (default: ``delta``).
         passive_position_delta: the same toward neighbours that do not avoid (movers, finished
-            agents), which the host alone must clear (default 0.003,
+            agents, and with ``take_over_softened`` agents taken over: every neighbour the host
+            alone must clear; default 0.003,
             :data:`~baselines.vo_constraints.DEFAULT_PASSIVE_POSITION_DELTA`; None: ``position_delta``).
         neighbor_lookahead: s, the K neighbours constrained are those that come closest within
             this time (default 0.5 s, :data:`~baselines.vo_constraints.DEFAULT_NEIGHBOR_LOOKAHEAD`;

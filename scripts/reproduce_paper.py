@@ -351,18 +351,18 @@ def time_episode(spec: EvalSpec, seed: int) -> dict[str, Any]:
 
 
 def run_timing(cfg: Config) -> None:
+    from threadpoolctl import threadpool_limits
     from tqdm.auto import tqdm
 
-    from baselines.evaluation import one_blas_thread
-
-    one_blas_thread()  # the planner's time on one core, as benchmark.py measures it
     cells = timing_cells(cfg)
     todo = [(n, c) for n, c in cells if not _timing_path(cfg, c).exists()]
     _log(f"timing: {len(cells)} team sizes, {len(cells) - len(todo)} cached, {len(todo)} to run")
-    for _n, cell in tqdm(todo, desc="timing", disable=not cfg.progress or not todo):
-        row = time_episode(cell.spec, cell.seed)
-        row["identity"] = cell.identity()
-        atomic_write_json(_timing_path(cfg, cell), row)
+    # the planner's time on one core, as benchmark.py measures it (restored afterwards)
+    with threadpool_limits(limits=1, user_api="blas"):
+        for _n, cell in tqdm(todo, desc="timing", disable=not cfg.progress or not todo):
+            row = time_episode(cell.spec, cell.seed)
+            row["identity"] = cell.identity()
+            atomic_write_json(_timing_path(cfg, cell), row)
 
 
 def _timing_path(cfg: Config, cell: Cell) -> Path:

@@ -51,6 +51,33 @@ def test_worker_processes_use_one_blas_thread():
     assert out.stdout.strip() == "[1]"
 
 
+def test_every_evaluation_path_limits_blas(monkeypatch):
+    """Pool workers and Ray tasks call one_blas_thread; the serial path runs its episodes with one
+    BLAS thread and gives the caller's setting back afterwards."""
+    import threadpoolctl
+
+    import baselines.evaluation as evaluation
+    from baselines.ray_backend import _run_chunk
+
+    calls = []
+    monkeypatch.setattr(evaluation, "one_blas_thread", lambda: calls.append("limit"))
+    tiny = EvalSpec("goal", {"scenario": "paper1", "max_steps": 3})
+    evaluation._worker_init(tiny)
+    _run_chunk(tiny, [])
+    assert calls == ["limit", "limit"]
+
+    def blas_threads() -> set[int]:
+        return {p["num_threads"] for p in threadpoolctl.threadpool_info() if p["user_api"] == "blas"}
+
+    before = blas_threads()
+    seen = []
+    real = evaluation.run_episode
+    monkeypatch.setattr(evaluation, "run_episode", lambda *a: seen.append(blas_threads()) or real(*a))
+    evaluate(tiny, 2, workers=1, progress=False)
+    assert seen == [{1}, {1}]
+    assert blas_threads() == before
+
+
 def test_skip_and_on_result_support_resuming():
     seen = []
     rows = evaluate(EvalSpec("goal", {"scenario": "paper1", "max_steps": 10}), 4, skip={0, 2},

@@ -602,6 +602,9 @@ def test_closest_approach_hand_cases():
     assert closest_approach(p, np.zeros(2), 2.0) == pytest.approx(math.hypot(1.0, 0.3))
     assert closest_approach(np.zeros(2), v, 2.0) == 0.0
     assert closest_approach([2.0, 0.0], [1.0, 0.0]) == 0.0  # default: no time limit
+    for bad in (-1.0, float("nan")):
+        with pytest.raises(ValueError, match="horizon"):
+            closest_approach(p, v, bad)
 
 
 @PROPS

@@ -276,6 +276,16 @@ def test_a_neighbour_softened_last_step_gets_the_full_correction():
         VOShield(take_over_softened="yes")
 
 
+def test_neighbor_lookahead_option():
+    """Off by default (the K nearest, no settings key, so recorded cells keep their identity); set,
+    it is recorded and passed to the neighbour ranking; bad values are rejected by name."""
+    assert "neighbor_lookahead" not in VOShield().settings()
+    assert VOShield(neighbor_lookahead=1.0).settings()["neighbor_lookahead"] == 1.0
+    for bad in (-1.0, float("nan"), "1"):
+        with pytest.raises(ValueError, match="neighbor_lookahead"):
+            VOShield(neighbor_lookahead=bad)
+
+
 def test_softened_projection_meets_the_heavier_row_first():
     """Rows u_x >= 1 and -u_x >= 1 cannot both hold; every u_x in [-1, 1] violates them by 2 in
     total. Unweighted the tie goes to the proposal (u_x = 0.2); with the near neighbour's row

@@ -166,6 +166,29 @@ def test_paper_mode_and_det_mpc_run_and_report_slack():
         assert row["agent_steps"] > 0 and np.isfinite(row["max_slack"])
 
 
+def test_neighbour_ranking_and_passive_risk_defaults(monkeypatch):
+    """The VO-MPC ranks neighbours with a 0.5 s look-ahead from the hosts' measured velocities and
+    uses 0.003 toward passive neighbours (both recorded in settings); the paper-literal variant
+    and the deterministic MPC keep the K nearest and record neither."""
+    import baselines.vo_mpc as vo_mpc
+
+    settings = make_policy("vo-mpc").settings()
+    assert settings["neighbor_lookahead"] == 0.5 and settings["passive_position_delta"] == 0.003
+    for name in ("vo-mpc-paper", "det-mpc"):
+        assert not {"neighbor_lookahead", "passive_position_delta"} & set(make_policy(name).settings())
+    seen = []
+    real = vo_mpc.gather_neighbors
+    monkeypatch.setattr(vo_mpc, "gather_neighbors", lambda *a: seen.append(a) or real(*a))
+    env = vo_env.parallel_env("paper1", noise_scale=1.0)
+    obs, infos = env.reset(seed=0)
+    policy = make_policy("vo-mpc")
+    policy.reset(env, seed=0)
+    policy.act(obs, infos)
+    host_vel, lookahead = seen[0][-2:]
+    assert lookahead == 0.5
+    np.testing.assert_array_equal(host_vel, [infos[a]["state"][2:] for a in obs])
+
+
 @pytest.mark.parametrize(
     "options, message",
     [

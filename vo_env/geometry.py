@@ -201,8 +201,11 @@ def closest_approach(p_ij: ArrayLike, v_ij: ArrayLike, horizon: ArrayLike = np.i
     """
     p = _as_vec(p_ij, "p_ij")
     v = _as_vec(v_ij, "v_ij")
+    h = np.asarray(horizon, dtype=float)
+    if not np.all(h >= 0.0):  # also NaN
+        raise ValueError(f"horizon must be >= 0 s, got {horizon!r}")
     vv = _dot(v, v)
-    t = np.clip(_dot(p, v) / np.where(vv > 0.0, vv, 1.0), 0.0, horizon)
+    t = np.clip(_dot(p, v) / np.where(vv > 0.0, vv, 1.0), 0.0, h)
     gap = p - t[..., None] * v
     return np.hypot(gap[..., 0], gap[..., 1])
 
