@@ -63,13 +63,15 @@ DEFAULT_SLACK_URGENCY = 0.3  # m
 #: The VO-MPC constrains the K neighbours that come closest within this look-ahead (s) at their
 #: current estimated velocities, not the K nearest now: in circle24 the two crowd contacts of the
 #: K nearest were an agent closing at 1.5-1.7 m/s that entered the host's eight slots only 0.65 m
-#: (0.4 s) before contact, the slots filled by nearer agents of the crowd (README).
+#: (0.4 s) before contact, the slots filled by nearer agents of the crowd. Over seeds 0-199 circle24
+#: has 4 contacts in 600 episodes with it, 5 without; circle100 seeds 0-9: 4 of 10 episodes with a
+#: contact, 7 without (README).
 DEFAULT_NEIGHBOR_LOOKAHEAD = 0.5  # s
 #: The VO-MPC's position inflation toward neighbours that do not avoid (movers, finished agents)
 #: uses this risk level instead of delta. The estimation error of a track is correlated over an
 #: encounter (a mover's stayed 2-3 sigma off for 10-20 steps in both contacts of movers6 at noise
 #: 4), so the per-step quantile is in effect a per-encounter one, and toward these the host alone
-#: must make the clearance.
+#: must make the clearance. movers6 at noise 4, seeds 0-199: 0 collisions, 4 at delta = 0.1.
 DEFAULT_PASSIVE_POSITION_DELTA = 0.003
 #: A neighbour is "ahead" when its centre lies within 60 degrees of the host's velocity.
 AHEAD_COS = 0.5
