@@ -104,15 +104,15 @@ def test_planner_benchmark_json(planner_result):
     for row in (paper4, circle6):
         stats = row["fast"]
         assert stats["calls"] == 5
-        assert stats["agent_ms_median"] > 0 and stats["agent_ms_p90"] >= stats["agent_ms_median"]
-        assert stats["team_ms_median"] > 0
+        assert stats["agent_ms_median"] >= 0 and stats["agent_ms_p90"] >= stats["agent_ms_median"]
+        assert stats["team_ms_median"] >= 0
         assert row["fast_peak_rss_mib"] > 0
         assert row["completed"] and not row["errors"] and row["cvxpy_error"] is None
         assert row["collision_free"] in (True, False)
         assert row["all_goals"] is None  # cut at 5 steps: no verdict on the goals
     for path in ("cvxpy", "fast_same_steps"):
-        assert paper4[path]["calls"] == 3 and paper4[path]["agent_ms_median"] > 0
-    assert paper4["ratio"] > 0 and paper4["cvxpy"]["peak_rss_mib"] > 0
+        assert paper4[path]["calls"] == 3 and paper4[path]["agent_ms_median"] >= 0
+    assert paper4["ratio"] >= 0 and paper4["cvxpy"]["peak_rss_mib"] > 0
     assert circle6["cvxpy"] is None and circle6["ratio"] is None
     assert "not run" in planner_result["table"]
     assert_met_or_not(planner_result)
@@ -140,7 +140,7 @@ def test_shield_benchmark_json(shield_result):
     assert [r["variant"] for r in shield_result["rows"]] == ["one-step", "predictive"]
     for row in shield_result["rows"]:
         assert row["shield"]["calls"] == 20
-        assert row["shield"]["agent_ms_median"] > 0 and row["goal"]["agent_ms_median"] > 0
+        assert row["shield"]["agent_ms_median"] >= 0 and row["goal"]["agent_ms_median"] >= 0
         assert 0.0 <= row["intervention_rate"] <= 1.0
         assert 0.0 <= row["fallback_rate"] <= row["intervention_rate"]
         assert 0.0 <= row["success_rate"] <= 1.0

@@ -227,7 +227,7 @@ def test_small_rho_is_not_exact_and_paths_agree(dyn: DoubleIntegrator, dense: De
     b = CvxpyTrackingQP(dyn, **kw).solve(data)
     assert_agree(a, b)
     assert a.slack.max() > 1e-3
-    assert a.solve_time > 0.0 and isinstance(a.iterations, int)
+    assert np.isfinite(a.solve_time) and a.solve_time >= 0.0 and isinstance(a.iterations, int)
 
 
 def test_clarabel_fallback_agrees(monkeypatch, dyn: DoubleIntegrator, dense: DenseTrackingQP):

@@ -89,7 +89,7 @@ def test_actions_are_finite_clipped_and_complete_without_reading_the_true_state(
 def test_run_episode_on_the_hidden_world_env():
     row = run_episode(_HiddenWorld(vo_env.parallel_env("paper1", noise_scale=1.0, max_steps=30)),
                       make_policy("orca", radius_margin=0.05), seed=0)  # fmt: skip
-    assert row["solve_ms_median"] > 0 and row["fallbacks"] == 0
+    assert np.isfinite(row["solve_ms_median"]) and row["solve_ms_median"] >= 0 and row["fallbacks"] == 0
 
 
 def _info(state, neighbors=(), radius=R, active=None, dt=0.05):

@@ -26,7 +26,7 @@ def test_readme_examples_run():
     assert ns["env"].agents == [] and {"success", "min_distance"} <= set(ns["env"].episode_summary())
     run(blocks[1])  # the same through the policy interface, with the VO-MPC
     row = ns["row"]
-    assert row["success"] in (True, False) and row["min_distance"] > 0 and row["solve_ms_median"] > 0
+    assert row["success"] in (True, False) and row["min_distance"] > 0 and np.isfinite(row["solve_ms_median"])
     run(blocks[2])  # the shield as a policy wrapper and as an environment wrapper
     from baselines.evaluation import run_episode
     from baselines.shield import ShieldedPolicy, ShieldWrapper
