@@ -92,16 +92,18 @@ def run_episode(env, policy, seed: int, log_markers: bool = False) -> dict[str, 
 _WORKER: dict[str, Any] = {}
 
 
-def one_blas_thread() -> None:
-    """Limit this process's BLAS (OpenBLAS/MKL) to one thread, for good.
+def one_blas_thread():
+    """Limit this process's BLAS (OpenBLAS/MKL) to one thread, from now on; as a context
+    manager (``with one_blas_thread():``), only inside the block.
 
-    For worker processes: W workers on W cores, each with a multi-threaded BLAS, oversubscribe
-    the machine (NumPy's OpenBLAS uses every core for the planner's larger products by default).
-    The serial path of :func:`evaluate` limits the caller's process only while it runs.
+    W workers on W cores, each with a multi-threaded BLAS, oversubscribe the machine (NumPy's
+    OpenBLAS uses every core for the planner's larger products by default). Worker processes
+    call it once; the serial path of :func:`evaluate` and the timing of ``reproduce_paper.py``
+    use the block form, so the caller's process gets its setting back.
     """
     from threadpoolctl import threadpool_limits
 
-    threadpool_limits(limits=1, user_api="blas")
+    return threadpool_limits(limits=1, user_api="blas")
 
 
 def _worker_init(spec: EvalSpec) -> None:
@@ -158,10 +160,8 @@ def evaluate(
         elif backend != "local":
             raise ValueError(f"backend must be 'local' or 'ray', got {backend!r}")
         elif workers == 1 or len(todo) <= 1:
-            from threadpoolctl import threadpool_limits
-
             env, policy = spec.make_env(), spec.make_policy()
-            with threadpool_limits(limits=1, user_api="blas"):  # as the workers; restored after
+            with one_blas_thread():  # as the workers; restored after
                 for index, s in todo:
                     row = run_episode(env, policy, s)
                     row["episode"] = index

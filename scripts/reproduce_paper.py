@@ -66,7 +66,7 @@ import numpy as np  # noqa: E402
 from scipy.optimize import brentq  # noqa: E402
 from scipy.special import erf, erfinv, ndtr  # noqa: E402
 
-from baselines.evaluation import EvalSpec, run_episode, summarize, wilson_interval  # noqa: E402
+from baselines.evaluation import EvalSpec, one_blas_thread, run_episode, summarize, wilson_interval  # noqa: E402
 from baselines.experiments import Cell, CellStore, canonical  # noqa: E402
 from vo_env import geometry, plotting  # noqa: E402
 from vo_env.files import atomic_write_json, atomic_write_text  # noqa: E402
@@ -351,14 +351,13 @@ def time_episode(spec: EvalSpec, seed: int) -> dict[str, Any]:
 
 
 def run_timing(cfg: Config) -> None:
-    from threadpoolctl import threadpool_limits
     from tqdm.auto import tqdm
 
     cells = timing_cells(cfg)
     todo = [(n, c) for n, c in cells if not _timing_path(cfg, c).exists()]
     _log(f"timing: {len(cells)} team sizes, {len(cells) - len(todo)} cached, {len(todo)} to run")
     # the planner's time on one core, as benchmark.py measures it (restored afterwards)
-    with threadpool_limits(limits=1, user_api="blas"):
+    with one_blas_thread():
         for _n, cell in tqdm(todo, desc="timing", disable=not cfg.progress or not todo):
             row = time_episode(cell.spec, cell.seed)
             row["identity"] = cell.identity()

@@ -65,6 +65,7 @@ def test_every_evaluation_path_limits_blas(monkeypatch):
     evaluation._worker_init(tiny)
     _run_chunk(tiny, [])
     assert calls == ["limit", "limit"]
+    monkeypatch.undo()  # the real limit for the serial path below
 
     def blas_threads() -> set[int]:
         return {p["num_threads"] for p in threadpoolctl.threadpool_info() if p["user_api"] == "blas"}
