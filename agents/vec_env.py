@@ -1,12 +1,9 @@
 """An SB3 ``VecEnv`` over the agents of PettingZoo parallel envs (parameter sharing).
 
 Why not SuperSuit: ``pettingzoo_env_to_vec_env_v1`` + ``concat_vec_envs_v1`` assume every
-agent lives for the whole episode, and its ``black_death_v3`` wrapper (SuperSuit 3.11) is
-incorrect for envs whose agents finish early: it computes "env done" as
-``(terminations & truncations).all()`` (AND, not OR, and only over the agents that stepped), so
-it never reports an episode end, keeps stepping an env with no live agents (our env then raises
-``RuntimeError``), and hides each agent's own termination from the learner.
-``tests/test_agents.py`` pins that behaviour down.
+agent lives for the whole episode, and ``black_death_v3`` up to SuperSuit 3.11 computed "env
+done" as an AND over the agents that stepped, so with agents that finish early it never reported
+an episode end (fixed upstream later). This class does not depend on either behaviour.
 
 :class:`MultiAgentVecEnv` instead gives each agent of each env one vector slot
 (env ``j``, agent ``k`` -> slot ``offset_j + k``; all agents share the observation and action

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import subprocess
 import sys
@@ -27,11 +26,9 @@ SHIPPED_CIRCLE_HOLD = ROOT / "models" / "ppo_circle6_hold.zip"
 
 
 def load_train_script():
-    spec = importlib.util.spec_from_file_location("train_script", ROOT / "scripts" / "train.py")
-    module = importlib.util.module_from_spec(spec)
-    sys.modules["train_script"] = module
-    spec.loader.exec_module(module)
-    return module
+    from baselines.lab.commands import train
+
+    return train
 
 
 def early_finish_scenario(max_steps: int = 5) -> Scenario:
@@ -62,19 +59,6 @@ def test_wrappers_scale_actions_and_observations():
 
 
 # ------------------------------------------------------------------------------ vec env
-def test_supersuit_black_death_never_ends_episodes():
-    """Why agents/vec_env.py exists: SuperSuit 3.11's black_death_v3 mishandles early finishers."""
-    ss = pytest.importorskip("supersuit")
-    venv = ss.pettingzoo_env_to_vec_env_v1(ss.black_death_v3(vo_env.parallel_env(early_finish_scenario(3))))
-    venv.reset(seed=0)
-    dones = []
-    with pytest.raises(RuntimeError, match="episode is over"):
-        for _ in range(5):
-            _, _, term, trunc, _ = venv.step(np.zeros((2, 2)))
-            dones.append(bool(np.any(term | trunc)))
-    assert not any(dones)  # the finished agent_0 and the truncation were both hidden
-
-
 def test_vec_env_handles_an_agent_finishing_early_and_resets():
     venv = MultiAgentVecEnv([lambda: wrapped(vo_env.parallel_env(early_finish_scenario(5)))] * 2)
     assert venv.num_envs == 4 and venv.n_parallel_envs == 2

@@ -6,6 +6,7 @@ from __future__ import annotations
 import importlib.util
 import json
 import math
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -123,7 +124,8 @@ def test_planner_benchmark_json(planner_result):
     from importlib.metadata import distribution
 
     wheel = distribution("daqp").read_text("WHEEL")
-    assert planner_result["machine"]["daqp_build"] in wheel
+    tags = re.findall(r"^Tag: (\S+)$", wheel, flags=re.M)
+    assert tags and planner_result["machine"]["daqp_build"] == ", ".join(tags)
     assert planner_result["machine"]["daqp_build"].startswith("cp3")
 
 
@@ -187,11 +189,8 @@ def test_registry_lists_every_benchmark_and_all():
 
 def test_all_builds_default_arguments_of_every_benchmark(monkeypatch):
     """``all`` runs each benchmark with its defaults: those must parse (no run here: too slow)."""
-    spec = importlib.util.spec_from_file_location("benchmark_script", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    monkeypatch.setitem(sys.modules, spec.name, module)  # dataclasses look their module up
-    monkeypatch.setattr(sys, "path", list(sys.path))  # the script prepends the project root
-    spec.loader.exec_module(module)
+    from baselines.lab.commands import benchmark as module
+
     assert list(module.BENCHMARKS) == ["env", "planner", "shield", "sweep"]
     for bench in module.BENCHMARKS.values():
         args = module.default_args(bench)
@@ -200,12 +199,9 @@ def test_all_builds_default_arguments_of_every_benchmark(monkeypatch):
 
 
 def _load_script(monkeypatch):
-    spec = importlib.util.spec_from_file_location("benchmark_script", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    monkeypatch.setitem(sys.modules, spec.name, module)
-    monkeypatch.setattr(sys, "path", list(sys.path))
-    spec.loader.exec_module(module)
-    return module
+    from baselines.lab.commands import benchmark
+
+    return benchmark
 
 
 def test_out_may_name_a_directory_and_a_bad_one_fails_before_the_run(monkeypatch, tmp_path):

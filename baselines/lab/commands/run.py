@@ -1,0 +1,88 @@
+#!/usr/bin/env python
+"""Run one episode of one policy on one scenario and write its plots and animation.
+
+Writes under --out: ``trajectories.png`` (2-D, with references), ``trajectories_3d.png``
+(x-y-time), ``distances.png`` (pairwise centre distances with the 2r line), ``animation.gif``,
+``episode.json`` (the episode's metrics) and ``trajectory.npz`` (the raw true trajectory).
+
+Example::
+
+    vo-env run --policy vo-mpc --scenario paper4 --out results/main
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from baselines.evaluation import EvalSpec, run_episode
+from baselines.registry import policy_names
+from vo_env import plotting
+from vo_env.files import atomic_write_json
+from vo_env.scenarios import SCENARIOS
+
+
+def parse_args(argv=None) -> argparse.Namespace:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--policy", default="vo-mpc", help=f"one of: {', '.join(policy_names())}")
+    src = p.add_mutually_exclusive_group()
+    src.add_argument("--scenario", default="paper4", help=f"one of: {', '.join(SCENARIOS)}")
+    src.add_argument("--scenario-file", type=Path, help="a YAML or JSON scenario file")
+    p.add_argument("--n-agents", type=int, help="number of agents (generated scenarios)")
+    p.add_argument("--noise-scale", type=float, default=1.0)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--max-steps", type=int)
+    p.add_argument("--out", type=Path, default=Path("results/run"))
+    p.add_argument("--max-frames", type=int, default=150, help="animation frames (subsampled)")
+    p.add_argument("--no-animation", action="store_true")
+    return p.parse_args(argv)
+
+
+def main(argv=None) -> int:
+    args = parse_args(argv)
+    env_options: dict = {"noise_scale": args.noise_scale, "record": True}
+    if args.scenario_file is not None:
+        env_options["scenario_file"] = str(args.scenario_file)
+    else:
+        env_options["scenario"] = args.scenario
+    if args.n_agents is not None:
+        env_options["n_agents"] = args.n_agents
+    if args.max_steps is not None:
+        env_options["max_steps"] = args.max_steps
+    spec = EvalSpec(args.policy, env_options)
+    try:
+        env = spec.make_env()
+        policy = spec.make_policy()
+    except ValueError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    row = run_episode(env, policy, args.seed, log_markers=True)
+    log = env.episode_log.arrays()
+    out = args.out
+    out.mkdir(parents=True, exist_ok=True)
+    title = f"{args.policy} on {env.scenario.name}, noise x{args.noise_scale:g}, seed {args.seed}"
+    written = [
+        plotting.plot_trajectories(log, out / "trajectories.png", title=title),
+        plotting.plot_trajectories_3d(log, out / "trajectories_3d.png", title=title),
+        plotting.plot_pairwise_distances(log, out / "distances.png", title=title),
+    ]
+    if not args.no_animation:
+        written.append(plotting.animate(log, out / "animation.gif", max_frames=args.max_frames))
+    env.episode_log.save(out / "trajectory.npz")
+    atomic_write_json(out / "episode.json", {"policy": args.policy, "seed": args.seed, "metrics": row})
+    print(title)
+    print(f"  collision-free: {row['success']}   all goals reached: {row['goal_reached']}")
+    ttg = row["mean_time_to_goal"]
+    ttg_text = "-" if ttg is None else f"{ttg:.2f}"
+    print(
+        f"  min distance {row['min_distance']:.3f} m   mean time to goal {ttg_text} s"
+        f"   solve {row['solve_ms_median']:.3f} ms per agent-step (median)"
+    )
+    for path in [*written, out / "episode.json", out / "trajectory.npz"]:
+        print(f"  wrote {path}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
