@@ -1,5 +1,8 @@
 """vo-env: a PettingZoo environment of noisy double-integrator agents, for safe multi-agent
-motion planning and learning. See :mod:`vo_env.env` for the environment's documentation."""
+motion planning and learning. See :mod:`vo_env.env` for the environment's documentation.
+
+Importing the package registers the PettingZoo ids ``vo_env/<scene>-v0``
+(:mod:`vo_env.registration`)."""
 
 from __future__ import annotations
 
@@ -8,6 +11,7 @@ from typing import Any
 from vo_env.dynamics import DoubleIntegrator, Dynamics
 from vo_env.env import VOParallelEnv
 from vo_env.noise import PAPER_W, NoiseSpec
+from vo_env.registration import env_id, register_envs
 from vo_env.scenario_file import ScenarioFileError, load_scenario_file
 from vo_env.scenarios import SCENARIOS, RewardSpec, Scenario, make_scenario
 
@@ -26,6 +30,8 @@ def env(scenario: str | Scenario = "paper4", **options: Any):
     return parallel_to_aec(parallel_env(scenario, **options))
 
 
+register_envs()
+
 __all__ = [
     "PAPER_W",
     "SCENARIOS",
@@ -37,6 +43,7 @@ __all__ = [
     "ScenarioFileError",
     "VOParallelEnv",
     "env",
+    "env_id",
     "load_scenario_file",
     "make_scenario",
     "parallel_env",

@@ -1,6 +1,6 @@
 """Load a scenario from a YAML or JSON file, validating every field.
 
-Schema (DESIGN.md s.6; keys not listed here are rejected)::
+Schema (keys not listed here are rejected)::
 
     name: crossing-demo            # optional, default: the file's stem
     description: "..."             # optional, free text
@@ -36,18 +36,47 @@ OBSTACLE_KEYS = {"start", "velocity", "radius"}
 DEFAULT_OBSTACLE_RADIUS = 0.2
 
 
+#: The example scenario files shipped with the package (``vo-env scenarios`` lists them).
+EXAMPLES_DIR = Path(__file__).resolve().parent / "scenario_files"
+
+
 class ScenarioFileError(ValueError):
     """A scenario file could not be read or is malformed."""
 
 
-def load_scenario_file(path: str | Path) -> Scenario:
-    """Read and validate a ``.yaml``/``.yml``/``.json`` scenario file."""
+def example_scenario_files() -> dict[str, Path]:
+    """The shipped example files by file name (``{"crossing.yaml": Path(...), ...}``)."""
+    return {p.name: p for p in sorted(EXAMPLES_DIR.glob("*.yaml"))}
+
+
+def resolve_scenario_path(path: str | Path) -> Path:
+    """``path`` if it exists; else the shipped example of that name (``crossing`` or
+    ``crossing.yaml``); else ``path`` unchanged, so that reading it reports the missing file."""
     path = Path(path)
+    if path.exists() or path.parent != Path("."):
+        return path
+    examples = example_scenario_files()
+    for name in (path.name, f"{path.name}.yaml"):
+        if name in examples:
+            return examples[name]
+    return path
+
+
+def load_scenario_file(path: str | Path) -> Scenario:
+    """Read and validate a ``.yaml``/``.yml``/``.json`` scenario file.
+
+    A bare name that is not a file here (``crossing.yaml``, ``crossing``) is looked up among
+    the shipped examples (:func:`example_scenario_files`).
+    """
+    path = resolve_scenario_path(path)
     where = str(path)
     try:
         text = path.read_text(encoding="utf-8")
     except OSError as exc:
-        raise ScenarioFileError(f"{where}: cannot read scenario file ({exc.strerror or exc})") from None
+        shipped = ", ".join(example_scenario_files())
+        raise ScenarioFileError(
+            f"{where}: cannot read scenario file ({exc.strerror or exc}); shipped examples: {shipped}"
+        ) from None
     try:
         if path.suffix.lower() == ".json":
             data = json.loads(text)
