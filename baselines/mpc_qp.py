@@ -1,6 +1,6 @@
 """Tracking QP of one agent: the optimisation core shared by the VO-MPC and the deterministic MPC.
 
-Problem (DESIGN.md section 4), for one agent with linear dynamics ``x[k+1] = A x[k] + B u[k]``
+Problem (docs/design.md s.4), for one agent with linear dynamics ``x[k+1] = A x[k] + B u[k]``
 from a given nominal ``x0`` (no noise), horizon ``N``::
 
     min   sum_{k=1..N} (x_k - xref_k)' Q (x_k - xref_k) + sum_{k=0..N-1} u_k' R u_k + rho sum_l s_l
@@ -66,10 +66,27 @@ from typing import Any, Protocol, runtime_checkable
 import numpy as np
 import scipy.sparse as sp
 
-try:  # the fast path's solver; the dense class falls back to Clarabel without it
+try:  # the fast path's solver (a core dependency); checked where a planner is built
     import daqp
 except ImportError:  # pragma: no cover - exercised only where daqp is missing
     daqp = None
+
+
+def require_solver(module: str, user: str) -> Any:
+    """Import the QP solver ``module`` for ``user``, or raise an ImportError that says what to install.
+
+    Planners and the shield call this at construction, so that a missing solver stops the
+    program before the first step instead of turning every step into a silent fallback.
+    """
+    import importlib
+
+    try:
+        return importlib.import_module(module)
+    except ImportError as exc:
+        raise ImportError(
+            f"{user} needs the QP solver {module!r}, a core dependency of vo-env that is not "
+            f"importable here ({exc}); install it with: pip install {module}"
+        ) from exc
 
 __all__ = [
     "CAP_BRAKING",
@@ -543,7 +560,9 @@ class DenseTrackingQP(_TrackingQPBase):
         if backend not in ("daqp", "clarabel"):
             raise ValueError(f"backend must be 'auto', 'daqp' or 'clarabel', got {backend!r}")
         if backend == "daqp" and daqp is None:
-            raise ValueError("backend='daqp' requested but daqp is not importable")
+            raise ValueError("backend='daqp' requested but daqp is not importable: pip install daqp")
+        if backend == "clarabel":
+            require_solver("clarabel", "the dense MPC QP (backend='clarabel')")
         self.backend = backend
         self.solver_options = dict(solver_options or {})
         self.soft_solver_options = {**self.solver_options, **(soft_solver_options or {})}
@@ -839,6 +858,8 @@ class CvxpyTrackingQP(_TrackingQPBase):
         solver_options: dict[str, Any] | None = None,
         slack_layout: tuple[int, int] | None = None,
     ) -> None:
+        require_solver("cvxpy", "the CVXPY reference QP")
+        require_solver("clarabel", "the CVXPY reference QP")
         import cvxpy as cp
 
         super().__init__(

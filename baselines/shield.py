@@ -1,4 +1,4 @@
-"""The VO safety shield: minimally correct any policy's accelerations (DESIGN.md s.4).
+"""The VO safety shield: minimally correct any policy's accelerations (docs/design.md s.4).
 
 Given proposed inputs ``u_prop`` for every live agent, the shield returns::
 
@@ -92,7 +92,14 @@ from pettingzoo import ParallelEnv
 from pettingzoo.utils.wrappers import BaseParallelWrapper
 
 from baselines.estimation import DEFAULT_ACCEL_PSD, cv_horizon, cv_process_noise
-from baselines.mpc_qp import CAP_BRAKING, DEFAULT_RHO, DenseTrackingQP, QPData, speed_cap_bounds
+from baselines.mpc_qp import (
+    CAP_BRAKING,
+    DEFAULT_RHO,
+    DenseTrackingQP,
+    QPData,
+    require_solver,
+    speed_cap_bounds,
+)
 from baselines.policy import Policy
 from baselines.tracking import TRACKER_KINDS, make_team_tracker, optional_psd, tracker_settings
 from baselines.vo_constraints import (
@@ -118,7 +125,7 @@ from vo_env.noise import NoiseSpec
 
 try:
     import daqp
-except ImportError:  # pragma: no cover - daqp is a dependency of the package
+except ImportError:  # pragma: no cover - daqp is a core dependency; VOShield() says so
     daqp = None
 
 __all__ = ["ShieldWrapper", "ShieldedPolicy", "VOShield", "project_2d"]
@@ -169,8 +176,6 @@ def project_2d(
     m = len(h)
     lo_box = np.full(2, -u_max)
     hi_box = np.full(2, u_max)
-    if daqp is None:  # pragma: no cover
-        return np.zeros(2), np.inf, "brake"
     try:
         hi = np.concatenate([hi_box, np.full(m, np.inf)])
         lo = np.concatenate([lo_box, h])
@@ -271,6 +276,7 @@ class VOShield:
         take_over_softened: bool = True,
         neighbor_lookahead: float = 0.0,
     ) -> None:
+        require_solver("daqp", "the VO shield")
         self.braking_share = check_braking_share(braking_share)
         self.take_over_softened = check_flag("take_over_softened", take_over_softened)
         self.neighbor_lookahead = check_lookahead(neighbor_lookahead)

@@ -11,7 +11,7 @@ Per agent and step, over a horizon of N steps (paper: N = 25, dt = 0.05 s)::
 The normals N_k are fixed before each solve from the host's previous plan shifted by one step
 and the neighbour's Kalman-filter constant-velocity prediction, so the problem is a convex QP.
 
-Constraint modes (DESIGN.md s.3, correction 2):
+Constraint modes (docs/design.md s.3, correction 2):
 
 * ``"one-sided"`` (default): per neighbour ONE half-plane, on the side the previous plan's
   relative velocity is already on (ORCA's sign rule; exactly head-on: pass on the right), fixed
@@ -38,7 +38,7 @@ from typing import Any
 import numpy as np
 
 from baselines.estimation import DEFAULT_ACCEL_PSD, cv_horizon, cv_process_noise
-from baselines.mpc_qp import CvxpyTrackingQP, DenseTrackingQP, QPData
+from baselines.mpc_qp import CvxpyTrackingQP, DenseTrackingQP, QPData, require_solver
 from baselines.policy import Policy
 from baselines.tracking import TRACKER_KINDS, make_team_tracker, optional_psd, tracker_settings
 from baselines.vo_constraints import (
@@ -142,6 +142,8 @@ class MPCBase(Policy):
             raise ValueError(f"separate_slack_steps must be an integer >= 0, got {separate_slack_steps!r}")
         if solver not in ("dense", "cvxpy"):
             raise ValueError(f"solver must be 'dense' or 'cvxpy', got {solver!r}")
+        for module in ("daqp",) if solver == "dense" else ("cvxpy", "clarabel"):
+            require_solver(module, f"the VO-MPC (solver={solver!r})")
         if tracker not in TRACKER_KINDS:
             raise ValueError(f"tracker must be one of {TRACKER_KINDS}, got {tracker!r}")
         for name, value in (("horizon", horizon), ("max_neighbors", max_neighbors)):
