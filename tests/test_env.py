@@ -260,3 +260,49 @@ def test_random_scenario_depends_on_the_seed():
 def test_bad_options_are_rejected(kwargs, message):
     with pytest.raises(ValueError, match=message):
         vo_env.parallel_env(**kwargs)
+
+
+def test_compact_infos_are_fixed_shape_and_leave_observations_unchanged():
+    """compact_infos=True: every info value is a NumPy array or a scalar whose shape never changes
+    over 30 steps, with the same keys for every agent and step; observations and rewards are those
+    of the default env (same seed, same actions), whose infos keep ``neighbors``."""
+    options = {"scenario": "movers", "n_agents": 4, "n_obstacles": 2, "max_steps": 30,
+               "terminate_on_goal": False}  # fmt: skip
+    compact = vo_env.parallel_env(**options, compact_infos=True)
+    full = vo_env.parallel_env(**options)
+    obs_c, infos_c = compact.reset(seed=3)
+    obs_f, infos_f = full.reset(seed=3)
+    keys = set(infos_c["agent_0"])
+    assert keys == {"state", "goal", "radius", "reference", "step", "time", "dt", "collision",
+                    "clearance", "goal_reached"}  # fmt: skip
+    assert "neighbors" in infos_f["agent_0"] and keys < set(infos_f["agent_0"])
+    shapes = {k: np.shape(v) for k, v in infos_c["agent_0"].items()}
+    assert shapes["state"] == (4,) and shapes["reference"] == (26, 4) and shapes["collision"] == ()
+    assert infos_c["agent_0"]["goal"].flags.writeable  # torch.as_tensor warns on read-only arrays
+    rng = np.random.default_rng(0)
+    for step in range(31):
+        assert len(infos_c) == 4
+        for agent, info in infos_c.items():
+            assert set(info) == keys, (step, agent)
+            for key, value in info.items():
+                assert isinstance(value, (np.ndarray, np.generic, bool, int, float)), (key, type(value))
+                assert np.shape(value) == shapes[key], (step, agent, key)
+                assert np.asarray(value).dtype != object
+        for agent in obs_c:
+            np.testing.assert_array_equal(obs_c[agent], obs_f[agent])
+        if not compact.agents:
+            break
+        actions = {a: rng.uniform(-5, 5, 2) for a in compact.agents}
+        obs_c, rew_c, _, _, infos_c = compact.step(actions)
+        obs_f, rew_f, _, _, infos_f = full.step(actions)
+        assert rew_c == rew_f
+    assert step == 30 and not compact.agents and "episode" in infos_f["agent_0"]
+    assert compact.episode_summary() == full.episode_summary()
+
+
+def test_compact_infos_combine_with_a_scenario_file(tmp_path):
+    path = tmp_path / "pair.json"
+    path.write_text('{"agents": [{"start": [-2, 0], "goal": [2, 0]}, {"start": [2, 0], "goal": [-2, 0]}]}')
+    env = vo_env.parallel_env(scenario_file=str(path), compact_infos=True)
+    _, infos = env.reset(seed=0)
+    assert env.compact_infos and "neighbors" not in infos["agent_0"] and "state" in infos["agent_1"]

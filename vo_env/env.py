@@ -14,7 +14,7 @@ Description
     Each agent is a disc of radius r_i with state x = [px, py, vx, vy] (m, m/s) and input
     u = [ax, ay] (m/s^2), stepped with the exact zero-order-hold double integrator
     ``x' = A x + B u + w`` at sampling time ``dt`` (default 0.05 s), ``Cov(w) = dt^2 s W``
-    (DESIGN.md s.2). Non-cooperative obstacles move at constant velocity and avoid no one.
+    (docs/design.md s.2). Non-cooperative obstacles move at constant velocity and avoid no one.
     Agents measure the others' positions and velocities with Gaussian noise ``s M``, and their
     own state with noise ``s S`` (zero by default). The true state is never in an observation;
     it is in ``state()`` and in the metrics.
@@ -76,6 +76,19 @@ Infos (``infos[agent]``): everything a planner needs, from measurements only
     per-step safety facts from the true state: ``collision`` (bool), ``clearance`` (m, to the
     nearest entity, capped at 1 m), ``goal_reached`` (bool). When the last agent finishes,
     ``episode`` holds the episode's metrics (see ``vo_env.metrics``).
+
+Options (keyword arguments of ``vo_env.parallel_env`` / :class:`VOParallelEnv`; the ones not
+listed here are described above: ``noise_scale``, ``max_steps``, ``n_neighbors``, ...)
+    compact_infos (bool, default False)
+        Keep only the info entries whose shape and keys are the same for every agent at every
+        step, so that array-based frameworks (TorchRL's ``PettingZooWrapper``, which turns each
+        info entry into a fixed-shape tensor spec) can wrap the env: ``state`` (4,), ``goal``
+        (2,), ``reference`` (H+1, 4) (arrays); ``radius`` (m), ``time`` (s), ``dt`` (s),
+        ``clearance`` (m) (floats); ``step`` (int); ``collision``, ``goal_reached`` (bools). The
+        arrays are writable (``goal`` is a copy of the scenario's read-only goals).
+        Dropped: ``neighbors`` (variable length, nested) and ``episode`` (a nested dict present
+        only on the last step; use ``episode_summary()``). Planners and the safety shield read
+        ``neighbors``, so they need the default (False), which keeps the full infos unchanged.
 """
 
 from __future__ import annotations
@@ -135,6 +148,7 @@ class VOParallelEnv(ParallelEnv):
         on_collision: str = "continue",
         dynamics: Dynamics | None = None,
         record: bool = False,
+        compact_infos: bool = False,
         **scenario_options: Any,
     ) -> None:
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
@@ -192,6 +206,7 @@ class VOParallelEnv(ParallelEnv):
         self.terminate_on_goal = bool(terminate_on_goal)
         self.on_collision = on_collision
         self.record = bool(record)
+        self.compact_infos = bool(compact_infos)
 
         n = self.scenario.n_agents
         self._all_rows = list(range(n))
@@ -315,7 +330,7 @@ class VOParallelEnv(ParallelEnv):
             self._agent_set = frozenset(self.agents)
         else:
             self.agents = list(stepping)
-        if not self.agents:
+        if not self.agents and not self.compact_infos:
             summary = self.episode_summary()
             for a in stepping:
                 infos[a]["episode"] = summary
@@ -414,6 +429,24 @@ class VOParallelEnv(ParallelEnv):
         goals = sc.goals
         amap = self.agent_name_mapping
         observations, infos = {}, {}
+        if self.compact_infos:  # fixed-shape entries only (see "Options" in the module docstring)
+            goals = goals.copy()  # writable rows (the scenario's are read-only), for torch.as_tensor
+            for a in agents:
+                i = amap[a]
+                observations[a] = obs[i]
+                infos[a] = {
+                    "state": own[i],
+                    "goal": goals[i],
+                    "radius": radius_l[i],
+                    "reference": reference[i],
+                    "step": step,
+                    "time": t,
+                    "dt": dt,
+                    "collision": collided_l[i],
+                    "clearance": clearance_l[i],
+                    "goal_reached": reached_l[i],
+                }
+            return observations, infos
         for a in agents:
             i = amap[a]
             m = slice(counts[i]) if prefix else valid[i]
