@@ -8,6 +8,11 @@ JSON line to ``<root>/<key>.jsonl``; the cell's identity is stored beside it in
 interrupted run (Ctrl-C, a killed session) resumes where it stopped, and a report can be
 rebuilt from the files alone.
 
+:meth:`CellStore.compress` folds the rows into ``<key>.jsonl.gz`` (a quarter of the size; what
+is committed). Reading takes the compressed rows, then any plain ones, so a compressed cell
+still resumes: new episodes are appended to ``<key>.jsonl`` beside it. :func:`load_results`
+gives the episodes of an experiment folder as a pandas DataFrame.
+
 The key is readable and unique: ``<label>_<scenario>_<policy>_noise<s>_<hash>``, where the
 hash covers the policy name, policy options, the policy's resolved settings (defaults
 included, ``Policy.settings()``), environment options and base seed. A learned policy
@@ -24,26 +29,32 @@ Example::
     results = store.run(cells, workers=2)  # {key: rows (episode < 100), sorted}
     for cell in cells:
         print(cell.key, store.status(cell))
+    df = load_results("results/paper")  # one row per episode: settings + metrics (pandas)
 """
 
 from __future__ import annotations
 
 import functools
+import gzip
 import hashlib
 import json
 import math
 import re
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from baselines.evaluation import EvalSpec, evaluate
-from vo_env.files import append_jsonl, atomic_write_json, read_jsonl
+from vo_env.files import append_jsonl, atomic_write_bytes, atomic_write_json
+
+if TYPE_CHECKING:
+    import pandas
 
 __all__ = [
-    "Cell", "CellMismatchError", "CellStatus", "CellStore", "canonical", "policy_settings", "repair_jsonl",
+    "Cell", "CellMismatchError", "CellStatus", "CellStore", "canonical", "load_results", "policy_settings",
+    "repair_jsonl",
 ]
 
 
@@ -197,9 +208,45 @@ def repair_jsonl(path: str | Path) -> bool:
     return True
 
 
+def _json_lines(path: Path, strict: bool = False) -> Iterator[tuple[int, dict]]:
+    """``(line number, row)`` of a ``.jsonl`` or ``.jsonl.gz`` file of episode rows.
+
+    A last line without its newline is a write cut short: taken if it parses, else ignored.
+    Other lines that are not a JSON object with an ``episode`` index >= 0 are skipped, or with
+    ``strict`` raise ValueError naming the file and line.
+    """
+    data = path.read_bytes()
+    if path.name.endswith(".gz"):
+        data = gzip.decompress(data)
+    lines = data.split(b"\n")
+    last = len(lines)  # lines[-1] is b"" when the file ends with a newline
+    for number, line in enumerate(lines, 1):
+        if not line.strip():
+            continue
+        try:
+            row = json.loads(line)
+        except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+            if strict and number < last:
+                why = f"{exc.msg}, column {exc.colno}" if isinstance(exc, json.JSONDecodeError) else str(exc)
+                raise ValueError(f"{path}:{number}: not a JSON line ({why})") from None
+            continue
+        episode = row.get("episode") if isinstance(row, dict) else None
+        if isinstance(episode, bool) or not isinstance(episode, int) or episode < 0:
+            if strict:
+                why = "not a JSON object" if not isinstance(row, dict) else f"'episode' is {episode!r}"
+                raise ValueError(f"{path}:{number}: not an episode row ({why})")
+            continue
+        yield number, row
+
+
+def _gzip(data: bytes) -> bytes:
+    return gzip.compress(data, compresslevel=9, mtime=0)  # same rows, same bytes
+
+
 @dataclass
 class CellStore:
-    """Saved cells under ``root``: ``<key>.jsonl`` (one row per episode) and ``<key>.spec.json``.
+    """Saved cells under ``root``: ``<key>.jsonl`` (one row per episode), ``<key>.jsonl.gz`` (the
+    same, compressed by :meth:`compress`) and ``<key>.spec.json``.
 
     ``meta`` is written into new spec files for the record (e.g. the git commit); it is not
     part of the identity and never compared.
@@ -213,7 +260,12 @@ class CellStore:
         self.root = Path(self.root)
 
     def rows_path(self, cell: Cell) -> Path:
+        """Where new rows of the cell are appended."""
         return self.root / f"{cell.key}.jsonl"
+
+    def packed_path(self, cell: Cell) -> Path:
+        """The cell's compressed rows (read before :meth:`rows_path`)."""
+        return self.root / f"{cell.key}.jsonl.gz"
 
     def spec_path(self, cell: Cell) -> Path:
         return self.root / f"{cell.key}.spec.json"
@@ -237,13 +289,13 @@ class CellStore:
             )
 
     def saved_rows(self, cell: Cell) -> dict[int, dict]:
-        """All valid saved rows of the cell by episode index (first copy wins)."""
+        """All valid saved rows of the cell by episode index (first copy wins; compressed first)."""
         self.check_spec(cell)
         rows: dict[int, dict] = {}
-        for row in read_jsonl(self.rows_path(cell)):
-            e = row.get("episode")
-            if isinstance(e, int) and e >= 0 and e not in rows:
-                rows[e] = row
+        for path in (self.packed_path(cell), self.rows_path(cell)):
+            if path.exists():
+                for _, row in _json_lines(path):
+                    rows.setdefault(row["episode"], row)
         return rows
 
     def rows(self, cell: Cell) -> list[dict]:
@@ -255,6 +307,35 @@ class CellStore:
         saved = self.saved_rows(cell)
         done = sum(e < cell.episodes for e in saved)
         return CellStatus(done, cell.episodes, len(saved) - done)
+
+    # ------------------------------------------------------------------ storing
+    def compress(self) -> list[Path]:
+        """Fold every ``<key>.jsonl`` under ``root`` into ``<key>.jsonl.gz``; return the ``.gz`` files.
+
+        The lines are kept as they are (the rows read back unchanged), appended to what the
+        ``.gz`` already holds; a torn last line is dropped. Safe to interrupt (the ``.gz`` is
+        replaced atomically before the plain file goes; a row in both is read once), but not
+        to run while a run writes to the same folder.
+        """
+        out = []
+        for plain in sorted(self.root.glob("*.jsonl")):
+            packed = plain.with_name(plain.name + ".gz")
+            old = gzip.decompress(packed.read_bytes()) if packed.exists() else b""
+            if old and not old.endswith(b"\n"):
+                old += b"\n"
+            data = plain.read_bytes()
+            cut = data.rfind(b"\n") + 1
+            body, tail = data[:cut], data[cut:]
+            if tail.strip():
+                try:
+                    json.loads(tail)
+                    body += tail + b"\n"  # a complete last row that only lacks its newline
+                except (json.JSONDecodeError, UnicodeDecodeError):
+                    pass  # torn: dropped, as prepare() would before appending
+            atomic_write_bytes(packed, _gzip(old + body))
+            plain.unlink()
+            out.append(packed)
+        return out
 
     # ------------------------------------------------------------------ running
     def prepare(self, cell: Cell) -> set[int]:
@@ -321,3 +402,124 @@ class CellStore:
         finally:
             bar.close()
         return {cell.key: self.rows(cell) for cell in cells}
+
+
+# ============================================================================ loading
+_SETTINGS = ("env_options", "policy_options", "policy_settings")  # identity parts, dotted columns
+
+
+def _flat(prefix: str, value: Any, out: dict[str, Any]) -> dict[str, Any]:
+    if isinstance(value, dict):
+        for k, v in value.items():
+            _flat(f"{prefix}.{k}", v, out)
+    else:
+        out[prefix] = value
+    return out
+
+
+def _settings(cell: str, identity: dict[str, Any]) -> dict[str, Any]:
+    """The columns of a cell's identity: ``cell``, ``policy``, ``base_seed``, dotted options."""
+    out: dict[str, Any] = {"cell": cell, "policy": identity.get("policy"), "base_seed": identity.get("seed")}
+    for name in _SETTINGS:
+        for k, v in (identity.get(name) or {}).items():
+            _flat(f"{name}.{k}", v, out)
+    if "model_sha1" in identity:
+        out["model_sha1"] = identity["model_sha1"]
+    return out
+
+
+def _cell_records(spec: Path) -> Iterator[dict[str, Any]]:
+    """Settings + metrics of each saved episode of the cell described by ``spec`` (as the store reads)."""
+    try:
+        saved = json.loads(spec.read_text(encoding="utf-8"))
+        key, identity = saved["key"], saved["identity"]
+    except (json.JSONDecodeError, UnicodeDecodeError, KeyError, TypeError) as exc:
+        raise ValueError(f"{spec}: not a cell spec file ({type(exc).__name__}: {exc})") from None
+    settings = _settings(key, identity)
+    rows: dict[int, dict] = {}
+    for path in (spec.with_name(f"{key}.jsonl.gz"), spec.with_name(f"{key}.jsonl")):
+        if path.exists():
+            for _, row in _json_lines(path, strict=True):
+                rows.setdefault(row["episode"], row)
+    for e in sorted(rows):
+        yield {**settings, **{k: v for k, v in rows[e].items() if k not in settings}}
+
+
+def _evaluate_records(path: Path) -> Iterator[dict[str, Any]]:
+    """Settings + metrics of each episode of a ``scripts/evaluate.py --json`` file."""
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+        config, episodes = data["config"], data["episodes"]
+    except (json.JSONDecodeError, UnicodeDecodeError, KeyError, TypeError) as exc:
+        raise ValueError(
+            f"{path}: neither a cell nor a scripts/evaluate.py --json file ({type(exc).__name__}: {exc})"
+        ) from None
+    settings = _settings(path.stem, config)
+    for i, row in enumerate(episodes):
+        if not isinstance(row, dict):
+            raise ValueError(f"{path}: episodes[{i}]: not an episode row (no JSON object)")
+        yield {**settings, **{k: v for k, v in row.items() if k not in settings}}
+
+
+def _result_files(path: Path) -> tuple[list[Path], list[Path]]:
+    """The spec files and evaluate.py JSON files that ``path`` stands for."""
+    if path.is_file():
+        name = path.name
+        for suffix in (".spec.json", ".jsonl.gz", ".jsonl"):
+            if name.endswith(suffix):
+                spec = path.with_name(name[: -len(suffix)] + ".spec.json")
+                if not spec.is_file():
+                    raise ValueError(f"{path}: no spec file {spec.name} beside it")
+                return [spec], []
+        return [], [path]
+    if not path.is_dir():
+        raise FileNotFoundError(f"{path}: no such file or folder")
+    if (path / "cells").is_dir():
+        path = path / "cells"
+    specs = sorted(path.glob("*.spec.json"))
+    for rows in sorted([*path.glob("*.jsonl"), *path.glob("*.jsonl.gz")]):
+        spec = rows.with_name(rows.name.removesuffix(".gz").removesuffix(".jsonl") + ".spec.json")
+        if not spec.is_file():
+            raise ValueError(f"{rows}: no spec file {spec.name} beside it")
+    others = sorted(p for p in path.glob("*.json") if not p.name.endswith(".spec.json"))
+    if not specs and not others:
+        raise ValueError(f"{path}: no cells (<key>.spec.json) and no scripts/evaluate.py --json files")
+    return specs, others
+
+
+def load_results(path: str | Path) -> pandas.DataFrame:
+    """The saved episodes of an experiment as a pandas DataFrame, one row per episode.
+
+    ``path`` is an experiment folder with a ``cells/`` folder (``results/paper``,
+    ``results/compare``), a folder of cells, one cell's ``.spec.json`` / ``.jsonl`` /
+    ``.jsonl.gz``, or a folder of (or one) ``scripts/evaluate.py --json`` file
+    (``results/paper/seeds100-199``). A cell's rows are those the store reads (compressed, then
+    plain; the first copy of an episode; every saved episode, also beyond a run's count), sorted
+    by cell key and episode.
+
+    Columns: the settings, ``cell`` (the key, or the evaluate file's name), ``policy``,
+    ``base_seed`` (the cell's seed; episode ``e`` ran with seed ``base_seed + e``),
+    ``env_options.<name>``, ``policy_options.<name>``, ``policy_settings.<name>`` (nested
+    settings dotted: ``policy_settings.shield.horizon``; evaluate files have none) and
+    ``model_sha1`` for learned policies; then the per-episode metrics as saved (``episode``,
+    ``seed``, ``success``, ``min_distance``, ...; per-agent lists stay lists). Settings a cell
+    does not have are missing (NaN). Needs pandas (``pip install "vo-env[lab]"``).
+
+    Raises ValueError naming the file (and line) of a row that is not an episode, a spec file
+    that does not parse, or rows without a spec file; a torn last line of a ``.jsonl`` (a write
+    cut short) is left out, as the store leaves it out.
+    """
+    try:
+        import pandas as pd
+    except ImportError as exc:
+        raise ImportError(f'load_results needs pandas: pip install "vo-env[lab]" ({exc})') from exc
+
+    specs, others = _result_files(Path(path))
+    records = [r for spec in specs for r in _cell_records(spec)]
+    records += [r for other in others for r in _evaluate_records(other)]
+    seen = list(dict.fromkeys(k for r in records for k in r))  # every column, in first-seen order
+    settings = ["cell", "policy", "base_seed"]
+    settings += [k for name in _SETTINGS for k in seen if k.startswith(f"{name}.")]
+    settings += ["model_sha1"] if "model_sha1" in seen else []
+    metrics = sorted((k for k in seen if k not in settings), key=lambda k: k != "episode")  # episode first
+    return pd.DataFrame.from_records(records, columns=settings + metrics)
