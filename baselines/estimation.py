@@ -3,7 +3,7 @@
 Every agent (the *observer*) tracks every other entity it measures (other agents and moving
 obstacles, the *targets*) with a constant-velocity (CV) Kalman filter on the 4-d state
 ``[px, py, vx, vy]``. The planners use the estimates and their covariances, propagated over the
-horizon with :meth:`predict_horizon`, in the chance constraints (DESIGN.md section 3, correction 3).
+horizon with :meth:`predict_horizon`, in the chance constraints (docs/design.md s.3, correction 3).
 
 Model (shared by both implementations, see :func:`cv_transition`, :func:`cv_process_noise`,
 :func:`measurement_noise`):

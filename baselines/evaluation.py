@@ -197,7 +197,7 @@ def wilson_interval(successes: int, n: int, z: float = 1.959964) -> tuple[float,
 
 
 def summarize(rows: list[dict]) -> dict[str, Any]:
-    """Aggregate per-episode rows into the summary of DESIGN.md s.6."""
+    """Aggregate per-episode rows into the summary of docs/design.md s.7."""
     n = len(rows)
     if n == 0:
         return {"episodes": 0}

@@ -38,7 +38,7 @@ crosses to the other leg or the cut-off disc's centre); when it is not, the shif
 until it is (at worst no shift, i.e. plain reciprocal ORCA), and the agent's telemetry counts
 it in ``responsibility_reduced``. ``obstacle_responsibility=0.5`` gives plain RVO2 behaviour.
 
-DESIGN.md notes that ORCA with the radius as given collides under this noise: ORCA is a
+ORCA with the radius as given collides under this noise: ORCA is a
 deterministic method with no model of measurement or process noise. ``radius_margin`` (added to
 every radius) is the usual remedy; the default keeps the given radii.
 """

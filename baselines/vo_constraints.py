@@ -6,7 +6,7 @@ Given each host's predicted trajectory and its neighbours' Kalman predictions, e
 
 where, for neighbour j at step k, ``normal`` is the outward normal of the (optionally
 time-truncated) collision cone of ``p_ij^k`` with the inflated radius, and
-``rhs = normal . v_j^k + offset + kappa`` (DESIGN.md s.3; :mod:`vo_env.geometry`).
+``rhs = normal . v_j^k + offset + kappa`` (docs/design.md s.3; :mod:`vo_env.geometry`).
 
 Everything is vectorised over (hosts A, neighbour slots K, steps N); neighbour slots are padded
 and masked, so the cost per agent does not grow with the team size.

@@ -61,7 +61,7 @@ def reference_row(shield: VOShield, noise: NoiseSpec, host, nb, u_prop, r_host=R
 
     Noise-free measurements: the neighbour's Kalman track starts at its true state with
     covariance R (estimation model), is predicted one step with constant velocity, and the row
-    is the one-sided truncated half-plane tightened by kappa (DESIGN.md s.3), of which the host
+    is the one-sided truncated half-plane tightened by kappa (docs/design.md s.3), of which the host
     takes its share measured from its current velocity. Returns the row on the input,
     ``g . u >= h``.
     """

@@ -1,7 +1,7 @@
 """Velocity-obstacle geometry: collision cones, chance-constraint margins, side rule.
 
 This is the single home of the VO maths used by the planner, the safety shield and the metrics
-(DESIGN.md section 3). Everything is pure NumPy, vectorised over arbitrary leading dimensions
+(docs/design.md s.3). Everything is pure NumPy, vectorised over arbitrary leading dimensions
 ``...`` (inputs broadcast against each other), and never returns NaN or emits floating-point
 warnings for finite inputs, including the degenerate cases (overlapping discs, coincident
 centres, zero relative velocity).
@@ -216,7 +216,7 @@ def kappa(normals: ArrayLike, cov: ArrayLike, delta: ArrayLike) -> FloatArray:
     For ``v ~ N(m, S)``, ``Pr(n . v <= 0) <= delta  <=>  n . m >= kappa`` (paper Lemma 1);
     equivalently ``kappa = Phi^-1(1 - delta) sqrt(n'Sn)`` in m/s.
 
-    Correction 1 (DESIGN.md): the authors' code uses ``erf`` here; the correct inverse is
+    Correction 1 (docs/design.md): the authors' code uses ``erf`` here; the correct inverse is
     ``erfinv``. It is evaluated as ``erfcinv(2 delta)``, which equals ``erfinv(1 - 2 delta)``
     exactly but does not round to ``inf`` for tiny ``delta`` (``1 - 2e-18 == 1.0``).
 
@@ -338,7 +338,7 @@ def velocity_constraint(
         ``"paper"`` (S = 2): both rows, N1 and N2 -- the paper's literal Problem 2. Requiring
         both is the intersection of the half-planes, which forces ``v_ij`` into the inverted
         cone (agents must move apart) and is infeasible for agents closing in on each other
-        unless softened (correction 2, DESIGN.md).
+        unless softened (correction 2, docs/design.md).
         ``"one-sided"`` (S = 1): the single row of the side picked by :func:`choose_side` on
         ``v_ij = v_i_prev - v_j`` (the previous plan's relative velocity). Because the cone is
         ``{N1.v <= 0} & {N2.v <= 0}``, the event ``{v_ij in cone}`` is contained in

@@ -1,7 +1,7 @@
 """Episode metrics, computed from the true state (never from what agents measured).
 
 A collision is a centre distance below r_i + r_j between two agents or between an agent and an
-obstacle (DESIGN.md s.6); obstacle-obstacle contacts do not count. An agent has reached its
+obstacle (docs/design.md s.6); obstacle-obstacle contacts do not count. An agent has reached its
 goal when its centre is within the goal tolerance; its time to goal is the first such time.
 """
 

@@ -179,7 +179,7 @@ def first_overlap(positions: np.ndarray, radii: np.ndarray) -> tuple[int, int] |
 
 
 # ----------------------------------------------------------------------------------------
-# The paper's four scenarios (coordinates from the authors' code, DESIGN.md s.5)
+# The paper's four scenarios (coordinates from the authors' code, docs/design.md s.5)
 
 _S12_STARTS = [(-4, 0), (-2, 2), (2, 2), (4, 0), (-2, -2), (2, -2)]
 _S1_GOALS = [(4, 0), (-2, -2), (2, -2), (-4, 0), (-2, 2), (2, 2)]
