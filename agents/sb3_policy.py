@@ -5,6 +5,17 @@
     ``pickle``/``cloudpickle``: loading a file can execute arbitrary code. Load only files you
     trust (for example the ones under ``models/`` or those you trained yourself).
 
+So a model file is loaded only if it is trusted (:func:`check_model_trust`), else
+:class:`UntrustedModelError` says how to opt in:
+
+* the shipped models: their SHA-256 is in ``models/SHA256SUMS`` (any copy of them, anywhere);
+* files trusted by hash in this process and its workers: :func:`trust_model_file` (``vo-env
+  train`` does it for the models it writes);
+* any file, once ``VO_ENV_TRUST_MODELS=1`` is set (:func:`trust_all_models`; the commands'
+  ``--trust-model`` flag).
+
+Both opt-ins live in environment variables, so worker processes started afterwards inherit them.
+
 Models trained by ``scripts/train.py`` carry their adapter settings in the model attribute
 ``vo_adapter`` (saved inside the zip): the observation scale vector (see
 :mod:`agents.wrappers`) and the action scale (m/s^2 per unit of normalised action). Other
@@ -14,6 +25,9 @@ multiplied by the env's ``accel_limit`` (any other action box is taken as physic
 
 from __future__ import annotations
 
+import functools
+import hashlib
+import os
 from pathlib import Path
 from typing import Any
 
@@ -23,9 +37,86 @@ from baselines.policy import Policy
 
 ADAPTER_ATTR = "vo_adapter"
 
+#: ``1``: trust (load) any model file (``--trust-model``).
+TRUST_ENV = "VO_ENV_TRUST_MODELS"
+#: Comma-separated SHA-256 digests of model files trusted by :func:`trust_model_file`.
+TRUSTED_HASHES_ENV = "VO_ENV_TRUSTED_MODEL_SHA256"
+#: ``sha256sum`` lines of the shipped models (``models/`` of the repository).
+SHIPPED_MANIFEST = Path(__file__).resolve().parents[1] / "models" / "SHA256SUMS"
+#: The warning shown wherever a model path is accepted.
+PICKLE_WARNING = ("SB3 model files are pickles: loading one runs any code it holds. Load only files you "
+                  "trust; files other than the shipped models need --trust-model.")  # fmt: skip
+#: ``--help`` text of the commands' ``--trust-model`` flag.
+TRUST_FLAG_HELP = ("load SB3 model files that are not shipped models (a pickle runs any code it holds: only "
+                   "files you trust)")  # fmt: skip
+#: Observation size without neighbours and per neighbour slot (vo_env.env: 11 + 6 K).
+_SELF_FEATURES, _NEIGHBOR_FEATURES = 11, 6
 
-def load_model(path: str | Path, device: str = "cpu") -> Any:
+
+class UntrustedModelError(ValueError):
+    """A model file that is neither a shipped model nor trusted by an explicit opt-in."""
+
+
+@functools.lru_cache(maxsize=4)
+def shipped_model_hashes(manifest: Path = SHIPPED_MANIFEST) -> dict[str, str]:
+    """SHA-256 digest -> file name of the shipped models (empty without the manifest)."""
+    try:
+        lines = manifest.read_text(encoding="utf-8").splitlines()
+    except OSError:
+        return {}
+    pairs = (line.split(maxsplit=1) for line in lines if line.strip() and not line.startswith("#"))
+    return {digest.lower(): name.strip().lstrip("*") for digest, name in pairs}
+
+
+@functools.lru_cache(maxsize=64)
+def _sha256(path: str, mtime_ns: int, size: int) -> str:  # mtime and size: re-hash a changed file
+    digest = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for chunk in iter(lambda: fh.read(1 << 20), b""):
+            digest.update(chunk)
+    return digest.hexdigest()
+
+
+def file_sha256(path: str | Path) -> str:
+    """The SHA-256 digest of a file (hex), cached while the file is unchanged."""
+    st = Path(path).stat()
+    return _sha256(str(path), st.st_mtime_ns, st.st_size)
+
+
+def trust_model_file(path: str | Path) -> str:
+    """Trust the model file at ``path`` as it is now (by its SHA-256, here and in workers started later)."""
+    digest = file_sha256(path)
+    known = [d for d in os.environ.get(TRUSTED_HASHES_ENV, "").split(",") if d]
+    if digest not in known:
+        os.environ[TRUSTED_HASHES_ENV] = ",".join([*known, digest])
+    return digest
+
+
+def trust_all_models() -> None:
+    """Trust every model file from now on (``--trust-model``; inherited by worker processes)."""
+    os.environ[TRUST_ENV] = "1"
+
+
+def check_model_trust(path: str | Path) -> None:
+    """Return if the model file may be loaded (see the module docstring), else raise
+    :class:`UntrustedModelError` saying why and how to opt in."""
+    if os.environ.get(TRUST_ENV) == "1":
+        return
+    digest = file_sha256(path)
+    if digest in shipped_model_hashes() or digest in os.environ.get(TRUSTED_HASHES_ENV, "").split(","):
+        return
+    raise UntrustedModelError(
+        f"{path}: not a shipped model (SHA-256 {digest[:16]}... is not in models/SHA256SUMS). "
+        f"{PICKLE_WARNING} To load it: --trust-model on the command line, or "
+        f"agents.sb3_policy.trust_model_file(path) or {TRUST_ENV}=1 in Python"
+    )
+
+
+def load_model(path: str | Path, device: str = "cpu", trust: bool = False) -> Any:
     """Load a PPO or SAC model for prediction, picking the class from the stored policy class.
+
+    The file must be trusted (:func:`check_model_trust`) unless ``trust`` is True: loading an
+    SB3 file unpickles it, which can run arbitrary code.
 
     The global torch/NumPy random state is left untouched (SB3's ``load`` would otherwise reseed
     it with the training seed and draw initial weights from it), so loading a model in the
@@ -39,6 +130,8 @@ def load_model(path: str | Path, device: str = "cpu") -> Any:
     path = Path(path)
     if not path.is_file():
         raise ValueError(f"no SB3 model file at {str(path)!r}")
+    if not trust:
+        check_model_trust(path)
     data, _, _ = load_from_zip_file(path, device=device, load_data=True)
     policy_class = (data or {}).get("policy_class")
     is_sac = isinstance(policy_class, type) and issubclass(policy_class, SACPolicy)
@@ -52,17 +145,34 @@ class SB3Policy(Policy):
     """Deterministic actions of a saved SB3 model for all live agents, in one batched call.
 
     Args:
-        path: the ``.zip`` written by ``model.save`` (trusted files only: pickle).
+        path: the ``.zip`` written by ``model.save`` (trusted files only: pickle; see
+            :func:`check_model_trust`).
         device: torch device, ``"cpu"`` by default.
+        trust: load ``path`` even if it is not trusted (you vouch for the file).
+
+    Raises ValueError at load for a model that cannot act in vo-env: an action space other than
+    a 2-D box, or observations whose size is not ``11 + 6 K`` for a neighbour count K.
     """
 
     name = "ppo"
 
-    def __init__(self, path: str | Path, device: str = "cpu") -> None:
+    def __init__(self, path: str | Path, device: str = "cpu", trust: bool = False) -> None:
         super().__init__()
         self.path = str(path)
-        self.model = load_model(path, device=device)
-        self.obs_dim = int(np.prod(self.model.observation_space.shape))
+        self.model = load_model(path, device=device, trust=trust)
+        space = self.model.action_space
+        if getattr(space, "shape", None) != (2,) or not hasattr(space, "low"):
+            raise ValueError(f"model {self.path!r}: its action space {space} is not a 2-D box (planar "
+                             "accelerations); vo-env agents take actions of shape (2,)")  # fmt: skip
+        obs_shape = getattr(self.model.observation_space, "shape", None)
+        self.obs_dim = int(np.prod(obs_shape)) if obs_shape else -1
+        k, extra = divmod(self.obs_dim - _SELF_FEATURES, _NEIGHBOR_FEATURES)
+        if obs_shape is None or len(obs_shape) != 1 or k < 0 or extra:
+            sizes = f"{_SELF_FEATURES} + {_NEIGHBOR_FEATURES} K for K neighbour slots"
+            raise ValueError(f"model {self.path!r}: observations of shape {obs_shape} are not vo-env's "
+                             f"(size {sizes})")  # fmt: skip
+        #: the env's ``n_neighbors`` this model was trained with (its observation size says)
+        self.n_neighbors = k
         adapter: dict = getattr(self.model, ADAPTER_ATTR, None) or {}
         scale = adapter.get("obs_scale")
         self.obs_scale = None if scale is None else np.asarray(scale, dtype=np.float32)
@@ -76,8 +186,8 @@ class SB3Policy(Policy):
         dim = env.observation_space(env.possible_agents[0]).shape[0]
         if dim != self.obs_dim:
             raise ValueError(
-                f"model {self.path!r} expects observations of size {self.obs_dim}, the env gives {dim} "
-                "(different n_neighbors?)"
+                f"model {self.path!r} expects observations of size {self.obs_dim} (n_neighbors="
+                f"{self.n_neighbors}), the env gives {dim}: make the env with n_neighbors={self.n_neighbors}"
             )
         if self.action_scale is not None:
             self._scale = float(self.action_scale)

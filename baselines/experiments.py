@@ -6,7 +6,9 @@ A *cell* is a policy with its options on an environment with its options, run fo
 JSON line to ``<root>/<key>.jsonl``; the cell's identity is stored beside it in
 ``<root>/<key>.spec.json``. Running a cell again skips the episodes already saved, so an
 interrupted run (Ctrl-C, a killed session) resumes where it stopped, and a report can be
-rebuilt from the files alone.
+rebuilt from the files alone. A line that is not an episode row (:func:`read_rows`) is never
+counted: it is named (file and line) when read and moved to ``<key>.jsonl.bad`` before the
+next run of its cell, which then runs that episode again.
 
 :meth:`CellStore.compress` folds the rows into ``<key>.jsonl.gz`` (a quarter of the size; what
 is committed). Reading takes the compressed rows, then any plain ones, so a compressed cell
@@ -40,6 +42,7 @@ import hashlib
 import json
 import math
 import re
+import zlib
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
@@ -53,8 +56,8 @@ if TYPE_CHECKING:
     import pandas
 
 __all__ = [
-    "Cell", "CellMismatchError", "CellStatus", "CellStore", "canonical", "load_results", "policy_settings",
-    "repair_jsonl",
+    "BadLine", "Cell", "CellMismatchError", "CellStatus", "CellStore", "ResultsFileError", "canonical",
+    "load_results", "policy_settings", "read_rows", "repair_jsonl", "row_problem",
 ]
 
 
@@ -208,35 +211,124 @@ def repair_jsonl(path: str | Path) -> bool:
     return True
 
 
-def _json_lines(path: Path, strict: bool = False) -> Iterator[tuple[int, dict]]:
-    """``(line number, row)`` of a ``.jsonl`` or ``.jsonl.gz`` file of episode rows.
+class ResultsFileError(ValueError):
+    """A results file that cannot be read, or holds lines that are not episode rows (each named
+    by file and line)."""
 
-    A last line without its newline is a write cut short: taken if it parses, else ignored.
-    Other lines that are not a JSON object with an ``episode`` index >= 0 are skipped, or with
-    ``strict`` raise ValueError naming the file and line.
-    """
+
+#: Keys every saved episode row has, and what each must be (the reports read them).
+ROW_KEYS: dict[str, str] = {
+    "episode": "index", "seed": "index", "success": "bool", "goal_reached": "bool", "collisions": "count",
+    "min_distance": "distance", "mean_time_to_goal": "distance",
+}  # fmt: skip
+#: Keys checked when a row has them.
+OPTIONAL_ROW_KEYS: dict[str, str] = {
+    "solve_ms_median": "distance", "fallbacks": "count", "interventions": "count", "agent_steps": "count",
+    "intervention_rate": "fraction", "max_slack": "distance", "steps": "count", "softened": "count",
+}  # fmt: skip
+_KIND_TEXT = {"index": "an integer >= 0", "count": "an integer >= 0", "bool": "true or false",
+              "distance": "a finite number >= 0 or null", "fraction": "a number in [0, 1]"}  # fmt: skip
+
+
+def _value_ok(kind: str, v: Any) -> bool:
+    if kind == "bool":
+        return isinstance(v, bool)
+    if kind in ("index", "count"):
+        return isinstance(v, int) and not isinstance(v, bool) and v >= 0
+    if v is None and kind == "distance":
+        return True
+    number = isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+    return number and v >= 0 and (kind != "fraction" or v <= 1)
+
+
+def row_problem(row: Any) -> str | None:
+    """Why ``row`` is not an episode row (:data:`ROW_KEYS`, :data:`OPTIONAL_ROW_KEYS`), or None."""
+    if not isinstance(row, dict):
+        return "not a JSON object"
+    if not _value_ok("index", row.get("episode")):
+        return f"'episode' is {row.get('episode')!r}"
+    for key, kind in (*ROW_KEYS.items(), *OPTIONAL_ROW_KEYS.items()):
+        if key not in row:
+            if key in ROW_KEYS:
+                return f"{key!r} is missing"
+        elif not _value_ok(kind, row[key]):
+            return f"{key!r} is {row[key]!r}, not {_KIND_TEXT[kind]}"
+    return None
+
+
+@dataclass(frozen=True)
+class BadLine:
+    """A line of a results file that is not an episode row: where it is, why, and its bytes."""
+
+    path: Path
+    number: int
+    reason: str
+    raw: bytes = b""
+
+    def __str__(self) -> str:
+        return f"{self.path}:{self.number}: {self.reason}"
+
+
+def _file_bytes(path: Path) -> bytes:
+    """The rows of a ``.jsonl`` (or the decompressed ``.jsonl.gz``) as bytes."""
     data = path.read_bytes()
-    if path.name.endswith(".gz"):
-        data = gzip.decompress(data)
-    lines = data.split(b"\n")
+    if not path.name.endswith(".gz"):
+        return data
+    try:
+        return gzip.decompress(data)
+    except (OSError, EOFError, zlib.error) as exc:
+        raise ResultsFileError(f"{path}: not a readable gzip file ({exc}); move it away") from None
+
+
+def read_rows(path: Path) -> tuple[list[tuple[int, dict]], list[BadLine]]:
+    """``(line number, row)`` of the episode rows of a ``.jsonl`` / ``.jsonl.gz``, and the bad lines.
+
+    A bad line is one that is not UTF-8, not JSON, or not an episode row (:func:`row_problem`:
+    a required key missing, a value of the wrong type, NaN). A last line without its newline
+    is a write cut short: taken if it is a good row, left out silently if it does not parse.
+    Line numbers of a compressed file are those of its decompressed rows.
+    """
+    lines = _file_bytes(path).split(b"\n")
     last = len(lines)  # lines[-1] is b"" when the file ends with a newline
+    good: list[tuple[int, dict]] = []
+    bad: list[BadLine] = []
     for number, line in enumerate(lines, 1):
         if not line.strip():
             continue
         try:
-            row = json.loads(line)
-        except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-            if strict and number < last:
-                why = f"{exc.msg}, column {exc.colno}" if isinstance(exc, json.JSONDecodeError) else str(exc)
-                raise ValueError(f"{path}:{number}: not a JSON line ({why})") from None
+            row = json.loads(line.decode("utf-8"))
+        except UnicodeDecodeError as exc:
+            if number < last:
+                why = f"not UTF-8 text (byte {line[exc.start]:#04x} at column {exc.start + 1})"
+                bad.append(BadLine(path, number, f"not a JSON line ({why})", line))
             continue
-        episode = row.get("episode") if isinstance(row, dict) else None
-        if isinstance(episode, bool) or not isinstance(episode, int) or episode < 0:
-            if strict:
-                why = "not a JSON object" if not isinstance(row, dict) else f"'episode' is {episode!r}"
-                raise ValueError(f"{path}:{number}: not an episode row ({why})")
+        except json.JSONDecodeError as exc:
+            if number < last:
+                bad.append(BadLine(path, number, f"not a JSON line ({exc.msg}, column {exc.colno})", line))
             continue
-        yield number, row
+        problem = row_problem(row)
+        if problem:
+            bad.append(BadLine(path, number, f"not an episode row ({problem})", line))
+        else:
+            good.append((number, row))
+    return good, bad
+
+
+def bad_lines_error(bad: list[BadLine], limit: int = 20) -> ResultsFileError:
+    """One error naming every bad line (the first ``limit`` of them, and how many more)."""
+    text = "\n".join(map(str, bad[:limit]))
+    if len(bad) > limit:
+        text += f"\n... and {len(bad) - limit} more bad lines"
+    return ResultsFileError(text + "\n(move the bad lines away, or let a run quarantine them)")
+
+
+def _json_lines(path: Path, strict: bool = False) -> Iterator[tuple[int, dict]]:
+    """``(line number, row)`` of the good rows of ``path``; with ``strict``, a
+    :class:`ResultsFileError` naming every bad line instead."""
+    good, bad = read_rows(path)
+    if strict and bad:
+        raise bad_lines_error(bad)
+    yield from good
 
 
 def _gzip(data: bytes) -> bytes:
@@ -250,6 +342,11 @@ class CellStore:
 
     ``meta`` is written into new spec files for the record (e.g. the git commit); it is not
     part of the identity and never compared.
+
+    Lines that are not episode rows (:func:`read_rows`: not UTF-8, not JSON, a key missing, a
+    wrong type, NaN) are never counted: reading names each (file and line) through ``log``
+    once, and :meth:`prepare` (before a run) moves them to ``<key>.jsonl.bad``, so the run
+    replaces those episodes.
     """
 
     root: Path
@@ -258,6 +355,11 @@ class CellStore:
 
     def __post_init__(self) -> None:
         self.root = Path(self.root)
+        self._reported: set[tuple[str, int]] = set()
+
+    def quarantine_path(self, cell: Cell) -> Path:
+        """Where :meth:`prepare` moves the cell's bad lines (not read as rows)."""
+        return self.root / f"{cell.key}.jsonl.bad"
 
     def rows_path(self, cell: Cell) -> Path:
         """Where new rows of the cell are appended."""
@@ -278,9 +380,10 @@ class CellStore:
             return
         try:
             saved = json.loads(path.read_text(encoding="utf-8"))
-        except json.JSONDecodeError as exc:
+        except (json.JSONDecodeError, UnicodeDecodeError) as exc:
             raise CellMismatchError(f"{path}: unreadable spec file ({exc}); move it away") from None
-        if saved.get("identity") != cell.identity():
+        if not isinstance(saved, dict) or saved.get("identity") != cell.identity():
+            saved = saved if isinstance(saved, dict) else {}
             raise CellMismatchError(
                 f"{path} describes a different experiment than the cell {cell.key}:\n"
                 f"  saved:   {json.dumps(saved.get('identity'), sort_keys=True)}\n"
@@ -289,14 +392,48 @@ class CellStore:
             )
 
     def saved_rows(self, cell: Cell) -> dict[int, dict]:
-        """All valid saved rows of the cell by episode index (first copy wins; compressed first)."""
+        """All valid saved rows of the cell by episode index (first copy wins; compressed first).
+
+        Bad lines are left out, each named once through ``log``.
+        """
         self.check_spec(cell)
         rows: dict[int, dict] = {}
         for path in (self.packed_path(cell), self.rows_path(cell)):
             if path.exists():
-                for _, row in _json_lines(path):
+                good, bad = read_rows(path)
+                for line in bad:
+                    if (str(line.path), line.number) not in self._reported:
+                        self._reported.add((str(line.path), line.number))
+                        moved_to = self.quarantine_path(cell).name
+                        self.log(f"warning: {line}; not counted (the next run of the cell moves it to "
+                                 f"{moved_to} and runs the episode again)")  # fmt: skip
+                for _, row in good:
                     rows.setdefault(row["episode"], row)
         return rows
+
+    def quarantine(self, cell: Cell) -> list[BadLine]:
+        """Move the cell's bad lines to :meth:`quarantine_path` (appended, as they were); return them.
+
+        Each file is rewritten atomically without them (a compressed one recompressed).
+        """
+        moved: list[BadLine] = []
+        for path in (self.packed_path(cell), self.rows_path(cell)):
+            if not path.exists():
+                continue
+            _, bad = read_rows(path)
+            if not bad:
+                continue
+            drop = {line.number for line in bad}
+            lines = _file_bytes(path).split(b"\n")
+            kept = b"".join(line + b"\n" for k, line in enumerate(lines, 1) if line.strip() and k not in drop)
+            with open(self.quarantine_path(cell), "ab") as f:
+                f.write(b"".join(line.raw.rstrip(b"\n") + b"\n" for line in bad))
+            atomic_write_bytes(path, _gzip(kept) if path.name.endswith(".gz") else kept)
+            moved += bad
+        if moved:
+            self.log(f"note: moved {len(moved)} bad line(s) to {self.quarantine_path(cell)}: "
+                     + "; ".join(map(str, moved[:5])) + (" ..." if len(moved) > 5 else ""))  # fmt: skip
+        return moved
 
     def rows(self, cell: Cell) -> list[dict]:
         """Saved rows of episodes ``0 .. cell.episodes - 1``, sorted by episode."""
@@ -320,7 +457,7 @@ class CellStore:
         out = []
         for plain in sorted(self.root.glob("*.jsonl")):
             packed = plain.with_name(plain.name + ".gz")
-            old = gzip.decompress(packed.read_bytes()) if packed.exists() else b""
+            old = _file_bytes(packed) if packed.exists() else b""
             if old and not old.endswith(b"\n"):
                 old += b"\n"
             data = plain.read_bytes()
@@ -353,6 +490,7 @@ class CellStore:
             )
         if repair_jsonl(self.rows_path(cell)):
             self.log(f"note: dropped a torn last line in {self.rows_path(cell)}")
+        self.quarantine(cell)
         return set(self.saved_rows(cell))
 
     def run(
@@ -454,10 +592,15 @@ def _evaluate_records(path: Path) -> Iterator[dict[str, Any]]:
         raise ValueError(
             f"{path}: neither a cell nor a scripts/evaluate.py --json file ({type(exc).__name__}: {exc})"
         ) from None
+    if not isinstance(config, dict) or not isinstance(episodes, list):
+        raise ResultsFileError(f"{path}: 'config' must be an object and 'episodes' a list")
     settings = _settings(path.stem, config)
-    for i, row in enumerate(episodes):
-        if not isinstance(row, dict):
-            raise ValueError(f"{path}: episodes[{i}]: not an episode row (no JSON object)")
+    bad = [f"{path}: episodes[{i}]: not an episode row ({problem})" for i, row in enumerate(episodes)
+           if (problem := row_problem(row))]  # fmt: skip
+    if bad:
+        more = f"\n... and {len(bad) - 20} more" if len(bad) > 20 else ""
+        raise ResultsFileError("\n".join(bad[:20]) + more)
+    for row in episodes:
         yield {**settings, **{k: v for k, v in row.items() if k not in settings}}
 
 
@@ -505,9 +648,11 @@ def load_results(path: str | Path) -> pandas.DataFrame:
     ``seed``, ``success``, ``min_distance``, ...; per-agent lists stay lists). Settings a cell
     does not have are missing (NaN). Needs pandas (``pip install "vo-env[lab]"``).
 
-    Raises ValueError naming the file (and line) of a row that is not an episode, a spec file
-    that does not parse, or rows without a spec file; a torn last line of a ``.jsonl`` (a write
-    cut short) is left out, as the store leaves it out.
+    Raises :class:`ResultsFileError` (a ValueError) naming the file and line of every row that
+    is not an episode row (:func:`read_rows`: not UTF-8, not JSON, a key of :data:`ROW_KEYS`
+    missing, a wrong type, NaN), and ValueError for a spec file that does not parse or rows
+    without a spec file; a torn last line of a ``.jsonl`` (a write cut short) is left out, as
+    the store leaves it out.
     """
     try:
         import pandas as pd

@@ -6,7 +6,33 @@ and runs a chunk of episodes, so results equal the serial run's for the same see
 
 from __future__ import annotations
 
+import socket
 from collections.abc import Iterator
+
+#: Seconds to wait for a TCP answer from ``--ray-address`` before giving up.
+CONNECT_TIMEOUT = 10.0
+
+
+def check_ray_address(address: str | None, timeout: float = CONNECT_TIMEOUT) -> None:
+    """Raise ValueError unless something answers at ``address`` (``HOST:PORT`` or
+    ``ray://HOST:PORT``) within ``timeout`` seconds; None, ``"auto"`` and ``"local"`` pass.
+
+    Without it, ``ray.init`` retries a dead address for minutes.
+    """
+    if address is None or address in ("auto", "local"):
+        return
+    target = address.removeprefix("ray://")
+    host, sep, port = target.rpartition(":")
+    if not sep or not host or not port.isdigit() or not 0 < int(port) < 65536:
+        raise ValueError(f"--ray-address {address!r}: expected HOST:PORT or ray://HOST:PORT")
+    try:
+        with socket.create_connection((host.strip("[]"), int(port)), timeout=timeout):
+            pass
+    except OSError as exc:
+        raise ValueError(
+            f"--ray-address {address}: nothing answers at {host}:{port} within {timeout:g} s "
+            f"({exc.strerror or exc}); is the cluster running (ray start --head)?"
+        ) from None
 
 
 def run_on_ray(spec, todo: list[tuple[int, int]], workers: int, address: str | None = None
@@ -24,8 +50,12 @@ def run_on_ray(spec, todo: list[tuple[int, int]], workers: int, address: str | N
         raise ValueError("--backend ray needs Ray: pip install 'vo-env[ray]'") from None
     started = False
     if not ray.is_initialized():
-        ray.init(address=address, num_cpus=None if address else workers, include_dashboard=False,
-                 log_to_driver=False)  # fmt: skip
+        check_ray_address(address)
+        try:
+            ray.init(address=address, num_cpus=None if address else workers, include_dashboard=False,
+                     log_to_driver=False)  # fmt: skip
+        except ConnectionError as exc:
+            raise ValueError(f"--ray-address {address}: {exc}") from None
         started = True
     try:
         remote = ray.remote(_run_chunk)

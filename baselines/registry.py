@@ -9,9 +9,17 @@ vo-mpc-paper        the paper's Problem 2 as published (both half-planes, litera
 det-mpc             deterministic MPC with position-level separating hyperplanes
 orca                ORCA (pyrvo / RVO2)
 goal+shield         the goal tracker behind the VO safety shield
-ppo:PATH            a saved Stable-Baselines3 model (trusted files only: pickle)
+ppo:PATH            a saved Stable-Baselines3 model (a pickle: see below)
 ppo+shield:PATH     the same behind the shield
 ==================  =======================================================================
+
+.. warning::
+    SB3 model files are pickles: loading one runs any code it holds. ``ppo:PATH`` loads the
+    shipped models (``models/``, checked by SHA-256) and files you vouch for: ``--trust-model``
+    on the command line, ``agents.sb3_policy.trust_model_file(PATH)`` in Python
+    (:func:`agents.sb3_policy.check_model_trust`); any other file is refused before it is opened.
+
+An option a policy does not take, or a bad value, is a ``ValueError`` naming the policy.
 """
 
 from __future__ import annotations
@@ -74,6 +82,8 @@ def _shielded(inner: Policy, **kw) -> Policy:
 def _ppo(path: str, shield: bool, **kw) -> Policy:
     from agents.sb3_policy import SB3Policy
 
+    if kw and not shield:
+        raise ValueError(f"takes no options (ppo+shield: takes the shield's), got {', '.join(sorted(kw))}")
     policy = SB3Policy(path)
     return _shielded(policy, **kw) if shield else policy
 
@@ -93,14 +103,24 @@ def policy_names() -> list[str]:
 
 
 def make_policy(name: str, **options: Any) -> Policy:
-    """Build the policy called ``name`` (see the module table) with ``options``."""
-    if name.startswith("ppo:"):
-        return _ppo(name[4:], shield=False, **options)
-    if name.startswith("ppo+shield:"):
-        return _ppo(name[len("ppo+shield:") :], shield=True, **options)
-    if name not in POLICIES:
+    """Build the policy called ``name`` (see the module table) with ``options``.
+
+    Raises ValueError for an unknown name, an option the policy does not take or a bad value
+    (the message names the policy), a policy whose package is missing, and an untrusted model.
+    """
+    if not name.startswith(("ppo:", "ppo+shield:")) and name not in POLICIES:
         raise ValueError(f"unknown policy {name!r}; known: {', '.join(policy_names())}")
     try:
+        if name.startswith("ppo:"):
+            return _ppo(name[4:], shield=False, **options)
+        if name.startswith("ppo+shield:"):
+            return _ppo(name[len("ppo+shield:") :], shield=True, **options)
         return POLICIES[name](**options)
     except ImportError as exc:
         raise ValueError(f"policy {name!r} is not available here: {exc}") from None
+    except TypeError as exc:  # an option it does not take, or a value of the wrong type
+        raise ValueError(f"policy {name!r}: bad option ({exc})") from None
+    except ValueError as exc:
+        if type(exc) is not ValueError or str(exc).startswith("policy "):
+            raise  # its own kind (an untrusted model file) or already named
+        raise ValueError(f"policy {name!r}: {exc}") from None

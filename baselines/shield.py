@@ -374,21 +374,30 @@ class VOShield:
             self.last_info = {}
             return {}
         A = len(agents)
-        hosts = np.array([self.agent_index[a] for a in agents])
-        x0 = np.array([infos[a]["state"] for a in agents], dtype=float)
-        radius = np.array([infos[a]["radius"] for a in agents], dtype=float)
-        raw = [proposals[a] for a in agents]
-        u_prop = np.array([np.asarray(u, dtype=float).reshape(2) for u in raw])
+        try:
+            hosts = np.array([self.agent_index[a] for a in agents])
+            x0 = np.array([infos[a]["state"] for a in agents], dtype=float).reshape(A, 4)
+            radius = np.array([infos[a]["radius"] for a in agents], dtype=float).reshape(A)
+            raw = [proposals[a] for a in agents]
+            u_prop = np.array([np.asarray(u, dtype=float).reshape(2) for u in raw])
+        except (KeyError, IndexError, ValueError, TypeError) as exc:
+            problem = self._input_problem(proposals, infos)
+            raise ValueError(problem or f"shield: bad input ({exc!r})") from None
         finite = np.isfinite(u_prop).all(axis=1)
         brake = np.clip(-x0[:, 2:] / self.dt, -self.u_max, self.u_max)
         u_prop = np.where(finite[:, None], u_prop, brake)
         in_box = np.all(np.abs(u_prop) <= self.u_max, axis=1)
         u_c = np.clip(u_prop, -self.u_max, self.u_max)  # what the env would apply
 
-        feed_tracker(self.tracker, hosts, [infos[a]["neighbors"] for a in agents], self._radii, self._active)
-        nb = gather_neighbors(self.tracker.all_estimates(), hosts, x0[:, :2], self.sensing_radius,
-                              self.max_neighbors, self._Fk, self._Qk, self._radii, self._active,
-                              x0[:, 2:], self.neighbor_lookahead)  # fmt: skip
+        try:
+            feed_tracker(self.tracker, hosts, [infos[a]["neighbors"] for a in agents], self._radii,
+                         self._active)  # fmt: skip
+            nb = gather_neighbors(self.tracker.all_estimates(), hosts, x0[:, :2], self.sensing_radius,
+                                  self.max_neighbors, self._Fk, self._Qk, self._radii, self._active,
+                                  x0[:, 2:], self.neighbor_lookahead)  # fmt: skip
+        except (KeyError, IndexError, ValueError, TypeError) as exc:
+            problem = _neighbor_problem(agents, infos, len(self._radii))
+            raise ValueError(problem or f"shield: inconsistent neighbour data ({exc!r})") from None
         if self.take_over_softened:  # full responsibility toward neighbours softened last step
             take_over_from(nb, self._softened)
         if self.horizon == 1:
@@ -424,6 +433,31 @@ class VOShield:
             }
         self.last_info = info
         return actions
+
+    def _input_problem(self, proposals: dict[str, Any], infos: dict[str, dict]) -> str | None:
+        """What is wrong with a call's proposals or infos, naming the agent (None: nothing found)."""
+        known = ", ".join(list(self.agent_index)[:3]) + (", ..." if len(self.agent_index) > 3 else "")
+        for a, u in proposals.items():
+            if a not in self.agent_index:
+                return f"shield: proposal for unknown agent {a!r}; the env's agents are {known}"
+            if a not in infos:
+                return f"shield: no infos for agent {a!r} (pass the infos of the last reset() or step())"
+            for key, shape in (("state", (4,)), ("radius", ())):
+                try:
+                    value = np.asarray(infos[a][key], dtype=float)
+                except KeyError:
+                    return f"shield: infos[{a!r}] has no {key!r}"
+                except (ValueError, TypeError):
+                    return f"shield: infos[{a!r}][{key!r}] is not numeric"
+                if value.shape != shape:
+                    return f"shield: infos[{a!r}][{key!r}] must have shape {shape}, got {value.shape}"
+            try:
+                shape = np.asarray(u, dtype=float).shape
+            except (ValueError, TypeError):
+                return f"shield: proposal for {a!r} is not numeric: {u!r}"
+            if shape != (2,):
+                return f"shield: proposal for {a!r} must have shape (2,), got {shape}"
+        return None
 
     # ------------------------------------------------------------------ variants
     def _one_step(self, hosts, x0, radius, nb, u_c):
@@ -566,6 +600,34 @@ class VOShield:
                     status[row] = "softened"
         self.last_rows = {"hosts": hosts, "normals": normals, "rhs": rhs}
         return out, status, slack, qp_s
+
+
+def _neighbor_problem(agents: list[str], infos: dict[str, dict], n_entities: int) -> str | None:
+    """What is inconsistent in the agents' ``infos[a]["neighbors"]``, naming the agent, or None."""
+    for a in agents:
+        where = f"shield: infos[{a!r}]['neighbors']"
+        nb = infos[a].get("neighbors")
+        if not isinstance(nb, dict):
+            return f"{where} is missing or not a mapping (the shield needs compact_infos=False)"
+        for key in ("ids", "states", "radii", "is_agent"):
+            if key not in nb:
+                return f"{where} has no {key!r}"
+        try:
+            ids = np.asarray(nb["ids"])
+            states = np.asarray(nb["states"], dtype=float)
+        except (ValueError, TypeError):
+            return f"{where}: ids or states are not numeric"
+        m = len(ids) if ids.ndim == 1 else -1
+        if m < 0 or ids.dtype.kind not in "iu":
+            return f"{where}['ids'] must be a 1-D array of entity ids, got {ids.dtype} shape {ids.shape}"
+        if m and (ids.min() < 0 or ids.max() >= n_entities):
+            return f"{where}['ids'] must be entity ids 0..{n_entities - 1}, got {ids.min()}..{ids.max()}"
+        if states.shape != (m, 4):
+            return f"{where}['states'] must have shape ({m}, 4) for {m} ids, got {states.shape}"
+        for key in ("radii", "is_agent", "active"):
+            if key in nb and np.shape(nb[key]) != (m,):
+                return f"{where}[{key!r}] must have shape ({m},) for {m} ids, got {np.shape(nb[key])}"
+    return None
 
 
 class ShieldedPolicy(Policy):

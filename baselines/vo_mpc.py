@@ -28,7 +28,9 @@ its own measurement noise) plus the neighbour's predicted covariance from its Ka
 with ``kappa_cov="paper"``, the paper's literal ``S = s W_v`` (the host's noise only).
 
 A solver failure never crashes and never returns NaN: the agent falls back to its previous plan
-shifted by one step (or brakes, if there is none) and reports ``fallback=True``.
+shifted by one step (or brakes, if there is none) and reports ``fallback=True``. So does a
+"success" whose inputs are NaN, inf or outside the input box (:func:`usable_solution`; status
+``unusable_solution``): garbage is never clipped into an action.
 """
 
 from __future__ import annotations
@@ -265,7 +267,8 @@ class MPCBase(Policy):
         for row, a in enumerate(agents):
             i = int(hosts[row])
             sol = solutions[row]
-            fallback = not sol.ok
+            usable = sol.ok and usable_solution(sol.u, sol.x, N, self.accel_limit)
+            fallback = not usable
             if fallback:
                 u = self._fallback(i, x0[row])
                 self.plans.pop(i, None)
@@ -277,7 +280,7 @@ class MPCBase(Policy):
             actions[a] = self.clip(np.asarray(u, dtype=float))
             info[a] = {
                 "solve_ms": 1e3 * sol.solve_time,
-                "status": sol.status,
+                "status": sol.status if usable or not sol.ok else UNUSABLE_STATUS,
                 "fallback": fallback,
                 "slack": self._max_slack(sol.slack, row, per_slot),
                 "neighbors": int(counts[row]),
@@ -380,6 +383,8 @@ class VOMPC(MPCBase):
             collisions against 1 / 0 / 1 (paper4, paper1-3, crossing8, mixed-radii and fast-swap
             at every level and movers6 at 0.25 and 1: none either way). A plan softened anywhere
             in its 25 steps counts, so in a crowd most neighbours lose their half at once.
+        passive_time_horizon: s, cone truncation toward neighbours that do not avoid (movers,
+            static discs, finished agents; default None: ``time_horizon``).
         The defaults were chosen by measurement on the paper's scenario 4 (README).
         **kwargs: see :class:`MPCBase`.
     """
@@ -402,6 +407,7 @@ class VOMPC(MPCBase):
         braking_share: float = DEFAULT_BRAKING_SHARE,
         take_over_softened: bool = False,
         neighbor_lookahead: float = DEFAULT_NEIGHBOR_LOOKAHEAD,
+        passive_time_horizon: float | None = None,
         **kwargs: Any,
     ) -> None:
         self.take_over_softened = check_flag("take_over_softened", take_over_softened)
@@ -413,6 +419,8 @@ class VOMPC(MPCBase):
                                      position_delta=position_delta)  # fmt: skip
         if passive_position_delta is not None:  # the key only when set (identity of older cells)
             self._builder_options["passive_position_delta"] = passive_position_delta
+        if passive_time_horizon is not None:  # likewise
+            self._builder_options["passive_time_horizon"] = passive_time_horizon
         # validate now (clear errors at construction), rebuilt with the env's noise at reset
         probe = VOConstraintBuilder(NoiseSpec(), 0.05, **self._builder_options)
         self.rows_per_neighbor = probe.rows_per_neighbor
@@ -453,6 +461,27 @@ class VOMPC(MPCBase):
             G[..., 2:] *= w[:, :, None, None, None]
             rhs = rhs * w[:, :, None, None]
         return G, rhs, nb.valid
+
+
+#: Status of a solution the solver called a success whose inputs or states are unusable.
+UNUSABLE_STATUS = "unusable_solution"
+#: Relative excess over the input bound beyond which a "successful" solution is refused.
+INPUT_BOX_TOLERANCE = 1e-3
+
+
+def usable_solution(u: Any, x: Any, horizon: int, u_max: float) -> bool:
+    """True if a solver's inputs ``u`` (N, 2) (m/s^2) and states ``x`` (N+1, 4) are finite, of
+    the right shapes and within the input box (up to :data:`INPUT_BOX_TOLERANCE`).
+
+    A "success" that fails this (NaN, inf, inputs far outside the box: a solver fault) is taken
+    as a failure: the planner falls back instead of clipping garbage into an action.
+    """
+    u, x = np.asarray(u, dtype=float), np.asarray(x, dtype=float)
+    if u.shape != (horizon, 2) or x.shape != (horizon + 1, 4):
+        return False
+    if not (np.isfinite(u).all() and np.isfinite(x).all()):
+        return False
+    return bool(np.abs(u).max(initial=0.0) <= u_max * (1.0 + INPUT_BOX_TOLERANCE))
 
 
 def _json_matrix(value: Any) -> Any:

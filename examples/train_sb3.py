@@ -31,7 +31,7 @@ import torch
 from stable_baselines3 import PPO
 
 import vo_env
-from agents.sb3_policy import ADAPTER_ATTR
+from agents.sb3_policy import ADAPTER_ATTR, trust_model_file
 from agents.vec_env import MultiAgentVecEnv
 from agents.wrappers import ScaleActions, ScaleObservations
 from baselines.evaluation import EvalSpec, evaluate, run_episode, summarize
@@ -68,6 +68,7 @@ def main(argv: list[str] | None = None) -> dict:
     setattr(model, ADAPTER_ATTR, adapter)
     model.learn(timesteps)  # agent-steps: n_envs * n_agents per env step
     model.save(args.out)
+    trust_model_file(args.out)  # our own file: "ppo:PATH" loads only shipped or trusted pickles
     print(f"trained {model.num_timesteps} agent-steps, saved {Path(args.out).resolve()}")
 
     # evaluation with the shared harness (collisions do not end episodes; episode e has seed 1000 + e)

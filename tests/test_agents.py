@@ -202,7 +202,7 @@ def test_train_script_end_to_end_then_evaluate(tmp_path):
     result = tmp_path / "eval.json"
     cmd = [sys.executable, str(ROOT / "scripts" / "evaluate.py"), "--policy", f"ppo:{out / 'model.zip'}",
            "--scenario", "circle", "--n-agents", "6", "--episodes", "1", "--max-steps", "40", "--quiet",
-           "--json", str(result)]  # fmt: skip
+           "--json", str(result), "--trust-model"]  # our own model file: not a shipped one  # fmt: skip
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=120, cwd=ROOT)
     assert proc.returncode == 0, proc.stderr
     summary = json.loads(result.read_text())["summary"]

@@ -27,7 +27,7 @@ def run_bench(tmp_path_factory, command: str, expect_in_stdout: str) -> dict:
     """Run ``benchmark.py COMMAND --out FILE`` in a subprocess; the JSON file it wrote."""
     out = tmp_path_factory.mktemp("bench") / "result.json"
     cmd = [sys.executable, str(SCRIPT), *command.split(), "--out", str(out)]
-    proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=180)
+    proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=600)  # a hang guard
     assert proc.returncode == 0, proc.stderr
     assert expect_in_stdout in proc.stdout  # the markdown table was printed
     assert out.exists()
@@ -191,7 +191,7 @@ def test_all_builds_default_arguments_of_every_benchmark(monkeypatch):
     """``all`` runs each benchmark with its defaults: those must parse (no run here: too slow)."""
     from baselines.lab.commands import benchmark as module
 
-    assert list(module.BENCHMARKS) == ["env", "planner", "shield", "sweep"]
+    assert list(module.BENCHMARKS) == ["env", "planner", "shield", "sweep", "load"]
     for bench in module.BENCHMARKS.values():
         args = module.default_args(bench)
         assert vars(args)

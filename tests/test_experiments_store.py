@@ -25,7 +25,10 @@ def _cell(noise: float, episodes: int = 2) -> Cell:
 
 
 def _row(episode: int, **metrics) -> dict:
-    return {"episode": episode, "seed": 5 + episode, **metrics}
+    """An episode row with the keys every row must have (``ROW_KEYS``) and ``metrics``."""
+    required = {"success": True, "goal_reached": False, "collisions": 0, "min_distance": None,
+                "mean_time_to_goal": None}  # fmt: skip
+    return {"episode": episode, "seed": 5 + episode, **required, **metrics}
 
 
 @pytest.fixture
@@ -103,7 +106,7 @@ def test_a_bad_row_is_named_by_file_and_line(store, tmp_path):
     path = store.rows_path(_cell(2.0))
     with open(path, "a", encoding="utf-8") as f:
         f.write('{"episode": 1, "success": tr\n')  # line 2: not JSON (and not the last line)
-        f.write('{"episode": 2}\n')
+        f.write(json.dumps(_row(2)) + "\n")
     with pytest.raises(ValueError, match=re.escape(f"{path}:2: not a JSON line")):
         load_results(store.root)
     lines = path.read_text().splitlines()

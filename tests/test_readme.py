@@ -121,10 +121,13 @@ def test_recipe_train_a_policy(readme):
     assert ns["model"].num_timesteps >= 512
     path = Path("runs/ppo_demo.zip")
     assert path.stat().st_size > 0
-    # "usable as --policy ppo+shield:runs/ppo_demo.zip": the registry loads it with its adapter
+    # "usable as --policy ppo+shield:runs/ppo_demo.zip --trust-model": the registry loads it with its
+    # adapter once trusted (it is not a shipped model)
+    from agents.sb3_policy import trust_model_file
     from baselines.evaluation import run_episode
     from baselines.registry import make_policy
 
+    trust_model_file(path)
     policy = make_policy(f"ppo+shield:{path}")
     assert policy.policy.obs_scale is not None and policy.policy.action_scale == 5.0
     vo_env = ns["vo_env"]

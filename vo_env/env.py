@@ -7,7 +7,8 @@ Parallel API        yes
 Agents              ``agent_0 .. agent_{n-1}`` in scenario order
 Observation shape   ``(11 + 6 K,)`` with K = ``n_neighbors`` (default 4)
 Observation values  ``(-inf, inf)``, float32
-State shape         ``(6 n + 4 m,)`` true agent states, goals and obstacle states
+State shape         ``(6 n + 4 m,)`` true agent states, goals and obstacle states (zero-padded
+                    to the family's largest n and m for ``stress``)
 ==================  ==================================================================
 
 Description
@@ -21,9 +22,11 @@ Description
 
 Action space
     ``Box(-a_max, a_max, (2,), float32)``, a_max = ``accel_limit`` (default 5 m/s^2 per axis).
-    Out-of-range values are clipped to the box. NaN or inf, a wrong shape, an unknown agent, an
+    Out-of-range values are clipped to the box. NaN or inf, a wrong shape, values that are not
+    real numbers (booleans, complex numbers, strings: never converted), an unknown agent, an
     agent that has already finished, or a live agent left out of the dict raise ``ValueError``
-    naming the agent and the problem.
+    naming the agent and the problem. Numeric options are checked by :mod:`vo_env.validation`
+    (finite, in range, integers not booleans, flags ``True``/``False`` only).
 
 Observation space (per agent; all measured, never true, values)
     ===========  =====================================================  ======
@@ -79,6 +82,10 @@ Infos (``infos[agent]``): everything a planner needs, from measurements only
 
 Options (keyword arguments of ``vo_env.parallel_env`` / :class:`VOParallelEnv`; the ones not
 listed here are described above: ``noise_scale``, ``max_steps``, ``n_neighbors``, ...)
+    noise_truncation (float or None, default None)
+        Bounded noise: every process and measurement draw is a Gaussian truncated at this many
+        standard deviations per whitened component (:class:`vo_env.noise.NoiseSpec`). None:
+        the untruncated Gaussian of the paper.
     compact_infos (bool, default False)
         Keep only the info entries whose shape and keys are the same for every agent at every
         step, so that array-based frameworks (TorchRL's ``PettingZooWrapper``, which turns each
@@ -101,12 +108,21 @@ import numpy as np
 from gymnasium.utils import seeding
 from pettingzoo import ParallelEnv
 
+from vo_env import validation as check
 from vo_env.dynamics import DoubleIntegrator, Dynamics
 from vo_env.metrics import EpisodeStats
 from vo_env.noise import NoiseSpec, cholesky_psd
 from vo_env.recording import EpisodeLog
 from vo_env.scenario_file import load_scenario_file
-from vo_env.scenarios import REWARD_WEIGHTS, RewardSpec, Scenario, make_scenario, scenario_uses_rng
+from vo_env.scenarios import (
+    REWARD_WEIGHTS,
+    RewardSpec,
+    Scenario,
+    make_scenario,
+    scenario_limits,
+    scenario_uses_rng,
+    scene_generator,
+)
 from vo_env.sensing import nearest_neighbors
 from vo_env.simulator import World
 
@@ -135,6 +151,7 @@ class VOParallelEnv(ParallelEnv):
         n_agents: int | None = None,
         noise_scale: float = 1.0,
         noise: NoiseSpec | None = None,
+        noise_truncation: float | None = None,
         max_steps: int | None = None,
         render_mode: str | None = None,
         n_neighbors: int = 4,
@@ -151,18 +168,18 @@ class VOParallelEnv(ParallelEnv):
         compact_infos: bool = False,
         **scenario_options: Any,
     ) -> None:
-        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise ValueError(
-                f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}"
-            )
-        if on_collision not in COLLISION_MODES:
-            raise ValueError(f"on_collision must be one of {COLLISION_MODES}, got {on_collision!r}")
-        _check_positive("accel_limit", accel_limit)
-        _check_positive("sensing_radius", sensing_radius)
-        for name, value, minimum in (("n_neighbors", n_neighbors, 0), ("max_neighbors", max_neighbors, 0),
-                                     ("reference_horizon", reference_horizon, 0)):  # fmt: skip
-            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < minimum:
-                raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
+        check.choice("render_mode", render_mode, (*self.metadata["render_modes"], None))
+        check.choice("on_collision", on_collision, COLLISION_MODES)
+        check.positive("accel_limit", accel_limit, unit="m/s^2")
+        check.positive("sensing_radius", sensing_radius, unit="m")
+        check.number("noise_scale", noise_scale, minimum=0.0, maximum=check.MAX_NOISE_SCALE)
+        for name, value, most in (("n_neighbors", n_neighbors, check.MAX_NEIGHBORS),
+                                  ("max_neighbors", max_neighbors, check.MAX_NEIGHBORS),
+                                  ("reference_horizon", reference_horizon, check.MAX_HORIZON)):  # fmt: skip
+            check.integer(name, value, minimum=0, maximum=most)
+        for name, value in (("terminate_on_goal", terminate_on_goal), ("record", record),
+                            ("compact_infos", compact_infos)):  # fmt: skip
+            check.flag(name, value)
         if n_agents is not None:
             scenario_options["n_agents"] = n_agents
         self._scenario_name: str | None = None
@@ -180,11 +197,10 @@ class VOParallelEnv(ParallelEnv):
         self._scenario_options = scenario_options
         self._overrides: dict[str, Any] = {}
         if max_steps is not None:
-            if isinstance(max_steps, bool) or not isinstance(max_steps, (int, np.integer)) or max_steps < 1:
-                raise ValueError(f"max_steps must be an integer >= 1, got {max_steps!r}")
+            max_steps = check.integer("max_steps", max_steps, minimum=1, maximum=check.MAX_STEPS)
             self._overrides["max_steps"] = int(max_steps)
         if goal_tolerance is not None:
-            _check_positive("goal_tolerance", goal_tolerance)
+            goal_tolerance = check.positive("goal_tolerance", goal_tolerance, unit="m")
             self._overrides["goal_tolerance"] = float(goal_tolerance)
         if reward is not None:
             self._overrides["reward"] = _reward_override(base.reward, reward)
@@ -193,6 +209,8 @@ class VOParallelEnv(ParallelEnv):
         self.noise = noise if noise is not None else NoiseSpec.paper(noise_scale)
         if noise is not None and noise_scale != 1.0:
             self.noise = noise.with_scale(noise_scale)
+        if noise_truncation is not None:
+            self.noise = self.noise.with_truncation(noise_truncation)
         self.dynamics = dynamics if dynamics is not None else DoubleIntegrator(self.scenario.dt)
         if abs(self.dynamics.dt - self.scenario.dt) > 1e-12:
             raise ValueError(f"dynamics dt {self.dynamics.dt} differs from the scenario's {self.scenario.dt}")
@@ -210,7 +228,10 @@ class VOParallelEnv(ParallelEnv):
 
         n = self.scenario.n_agents
         self._all_rows = list(range(n))
-        self.possible_agents = [f"agent_{i}" for i in range(n)]
+        # a family whose team changes with the seed (stress) names every agent it can have
+        limits = scenario_limits(self._scenario_name, **scenario_options) if self._scenario_name else None
+        max_agents, max_obstacles = limits if limits else (n, self.scenario.n_obstacles)
+        self.possible_agents = [f"agent_{i}" for i in range(max(n, max_agents))]
         self.agent_name_mapping = {a: i for i, a in enumerate(self.possible_agents)}
         obs_dim = SELF_FEATURES + NEIGHBOR_FEATURES * self.n_neighbors
         self._observation_spaces = {
@@ -220,8 +241,10 @@ class VOParallelEnv(ParallelEnv):
             a: gymnasium.spaces.Box(-self.accel_limit, self.accel_limit, (2,), np.float32)
             for a in self.possible_agents
         }
-        m = self.scenario.n_obstacles
-        self.state_space = gymnasium.spaces.Box(-np.inf, np.inf, (6 * n + 4 * m,), np.float32)
+        m = max(self.scenario.n_obstacles, max_obstacles)
+        self.state_space = gymnasium.spaces.Box(
+            -np.inf, np.inf, (6 * len(self.possible_agents) + 4 * m,), np.float32
+        )
         self._meas_factor = cholesky_psd(self.noise.measurement_covariance())
         self._self_factor = cholesky_psd(self.noise.self_measurement_covariance())
         self.np_random, _ = seeding.np_random(None)
@@ -245,17 +268,23 @@ class VOParallelEnv(ParallelEnv):
         if seed is not None or self.world is None:
             self.np_random, _ = seeding.np_random(seed)
         if self._scenario_name is not None and scenario_uses_rng(self._scenario_name):
-            built = make_scenario(self._scenario_name, self.np_random, **self._scenario_options)
+            scene_rng = scene_generator(self._scenario_name, seed, self.np_random)
+            built = make_scenario(self._scenario_name, scene_rng, **self._scenario_options)
             self.scenario = built.with_options(**self._overrides) if self._overrides else built
         sc = self.scenario
         self.world = World(sc.starts, sc.radii, sc.obstacle_starts, sc.obstacle_velocities,
                            sc.obstacle_radii, dynamics=self.dynamics, noise=self.noise)  # fmt: skip
-        self.agents = list(self.possible_agents)
+        if len(self._all_rows) != sc.n_agents:
+            self._all_rows = list(range(sc.n_agents))
+        self.agents = self.possible_agents[: sc.n_agents]
         self._agent_set = frozenset(self.agents)
         self._ref_block = None
         self._live = np.ones(sc.n_agents, dtype=bool)
         self._reached = np.zeros(sc.n_agents, dtype=bool)
-        self.stats = EpisodeStats(sc.n_agents, self.world.radii, self.dt, sc.goal_tolerance)
+        static = ~np.any(sc.obstacle_velocities != 0.0, axis=1)
+        self.stats = EpisodeStats(
+            sc.n_agents, self.world.radii, self.dt, sc.goal_tolerance, static_obstacles=static
+        )
         self._goal_dist = _row_norm(self.world.x[:, :2] - sc.goals)
         collided, clearance = self.stats.update(self._positions(), sc.goals, goal_distance=self._goal_dist)
         self.episode_log = (
@@ -282,7 +311,7 @@ class VOParallelEnv(ParallelEnv):
         u_sq = np.einsum("ij,ij->i", u, u)
         goal_dist = _row_norm(world.x[:, :2] - sc.goals)
         collided, clearance = self.stats.update(self._positions(), sc.goals, u, goal_distance=goal_dist,
-                                                action_sq=u_sq)  # fmt: skip
+                                                action_sq=u_sq, parked=world.frozen)  # fmt: skip
         live = self._live
         at_goal = goal_dist <= sc.goal_tolerance
         at_goal_live = at_goal & live
@@ -347,30 +376,28 @@ class VOParallelEnv(ParallelEnv):
         idx = self.agent_name_mapping
         if actions.keys() != self._agent_set:  # something is wrong: find it and say what
             for a in actions:
-                if a not in idx:
-                    first = self.possible_agents[0]
-                    raise ValueError(f"action for unknown agent {a!r}; agents are {first}..")
+                if a not in idx or idx[a] >= self.scenario.n_agents:
+                    last = self.possible_agents[self.scenario.n_agents - 1]
+                    raise ValueError(f"action for unknown agent {a!r}; this episode has agent_0..{last}")
                 if not self._live[idx[a]]:
                     raise ValueError(f"action for agent {a!r}, which has already finished this episode")
             missing = [a for a in self.agents if a not in actions]
             raise ValueError(f"no action for live agent(s) {missing}")
         n = self.scenario.n_agents
         rows = list(map(idx.__getitem__, actions))
-        try:
-            stacked = np.asarray(list(actions.values()), dtype=float)
-        except (ValueError, TypeError):
-            stacked = None
+        values = list(actions.values())
+        stacked = None
+        # fast path: NumPy arrays of real numbers (booleans, complex, strings: checked one by one)
+        dtypes = {getattr(v, "dtype", None) for v in values}
+        if all(isinstance(d, np.dtype) and d.kind in "fiu" for d in dtypes):
+            try:
+                stacked = np.asarray(values, dtype=float)
+            except ValueError:  # ragged shapes
+                stacked = None
         if stacked is None or stacked.shape != (len(rows), 2) or not np.isfinite(stacked).all():
-            for a, value in actions.items():
-                try:
-                    arr = np.asarray(value, dtype=float)
-                except (ValueError, TypeError):
-                    raise ValueError(f"action for {a!r} is not numeric: {value!r}") from None
-                if arr.shape != (2,):
-                    raise ValueError(f"action for {a!r} must have shape (2,), got {arr.shape}")
-                if not np.isfinite(arr).all():
-                    raise ValueError(f"action for {a!r} contains NaN or inf: {arr}")
-            raise AssertionError("unreachable")  # pragma: no cover
+            # lists, other types or a bad action: each checked, the first bad one named
+            checked = [check.real_array(f"action for {a!r}", v, (2,)) for a, v in actions.items()]
+            stacked = np.array(checked).reshape(len(rows), 2)
         clipped = stacked.clip(-self.accel_limit, self.accel_limit)
         if rows == self._all_rows:  # every agent, in order (the usual case)
             return clipped, self._all_rows
@@ -395,9 +422,9 @@ class VOParallelEnv(ParallelEnv):
         safe_idx = np.where(valid, idx, 0)
         # one independent measurement per (observer, neighbour) pair; drawn for every slot so
         # the random stream does not depend on who is in range
-        noise = rng.standard_normal((n, self.max_neighbors, 4)) @ self._meas_factor.T
+        noise = self.noise.standard_normal(rng, (n, self.max_neighbors, 4)) @ self._meas_factor.T
         meas = entities[safe_idx] + noise
-        own = world.x + rng.standard_normal((n, 4)) @ self._self_factor.T
+        own = world.x + self.noise.standard_normal(rng, (n, 4)) @ self._self_factor.T
         nb_radii = np.where(valid, radii[safe_idx], 0.0)
 
         k = self.n_neighbors
@@ -499,7 +526,11 @@ class VOParallelEnv(ParallelEnv):
             raise RuntimeError("call reset() before state()")
         w = self.world
         obstacles = np.hstack([w.obstacle_pos, w.obstacle_vel]).ravel()
-        return np.concatenate([w.x.ravel(), self.scenario.goals.ravel(), obstacles]).astype(np.float32)
+        state = np.concatenate([w.x.ravel(), self.scenario.goals.ravel(), obstacles]).astype(np.float32)
+        size = self.state_space.shape[0]
+        if len(state) < size:  # a stress scene smaller than the family's largest
+            state = np.concatenate([state, np.zeros(size - len(state), np.float32)])
+        return state
 
     def episode_summary(self) -> dict:
         """Metrics of the episode so far (``vo_env.metrics.EpisodeStats.summary``)."""
@@ -508,6 +539,7 @@ class VOParallelEnv(ParallelEnv):
         out = self.stats.summary()
         out["scenario"] = self.scenario.name
         out["n_agents"] = self.scenario.n_agents
+        out["reference_duration"] = self.scenario.reference_duration
         return out
 
     def render(self):
@@ -535,15 +567,6 @@ def _row_norm(v: np.ndarray) -> np.ndarray:
     return np.sqrt(np.add.reduce(v * v, axis=1))
 
 
-def _check_positive(name: str, value: Any) -> None:
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} must be a positive number, got {value!r}") from None
-    if not np.isfinite(v) or v <= 0:
-        raise ValueError(f"{name} must be a positive number, got {value!r}")
-
-
 def _reward_override(base: RewardSpec, reward: Any) -> RewardSpec:
     """``base`` with the weights named in the mapping ``reward`` replaced (finite numbers)."""
     if not isinstance(reward, dict):
@@ -553,7 +576,5 @@ def _reward_override(base: RewardSpec, reward: Any) -> RewardSpec:
         allowed = ", ".join(sorted(REWARD_WEIGHTS))
         raise ValueError(f"reward: unknown weight {unknown[0]!r}; allowed: {allowed}")
     for key, value in reward.items():
-        number = isinstance(value, (int, float, np.number)) and not isinstance(value, bool)
-        if not number or not np.isfinite(value):
-            raise ValueError(f"reward.{key} must be a finite number, got {value!r}")
+        check.number(f"reward.{key}", value, maximum=check.MAX_WEIGHT)
     return dataclasses.replace(base, **{k: float(v) for k, v in reward.items()})

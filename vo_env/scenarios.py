@@ -16,6 +16,7 @@ circle     n       antipodal swap on a circle sized so starts do not crowd (``n_
 random     n       seeded start/goal pairs with a minimum clearance (``n_agents``)
 crossing   n       two perpendicular streams crossing at the origin (``n_agents``)
 movers     n       circle swap plus non-cooperative constant-velocity obstacles
+stress     2-64    a whole scene drawn from each reset seed (:mod:`vo_env.stress`)
 =========  ======  ===========================================================================
 """
 
@@ -27,6 +28,9 @@ from dataclasses import dataclass, field, fields, replace
 from functools import partial
 
 import numpy as np
+from scipy.spatial import cKDTree
+
+from vo_env.validation import MAX_AGENTS, MAX_MAGNITUDE, MAX_STEPS, integer, number, positive
 
 DEFAULT_DT = 0.05
 DEFAULT_REFERENCE_DURATION = 10.0
@@ -93,6 +97,9 @@ class Scenario:
                 )
             if not np.all(np.isfinite(a)):
                 raise ValueError(f"scenario {self.name!r}: {name} contains NaN or inf")
+            if a.size and np.abs(a).max() > MAX_MAGNITUDE:
+                raise ValueError(f"scenario {self.name!r}: {name} has a value beyond {MAX_MAGNITUDE:g} "
+                                 f"(m, m/s): {np.abs(a).max():g}")  # fmt: skip
             a.setflags(write=False)
             object.__setattr__(self, name, a)
             return a
@@ -103,6 +110,8 @@ class Scenario:
         n = len(starts)
         if n == 0:
             raise ValueError(f"scenario {self.name!r}: needs at least one agent")
+        if n > MAX_AGENTS:
+            raise ValueError(f"scenario {self.name!r}: {n} agents; at most {MAX_AGENTS} are supported")
         if goals.shape != starts.shape or radii.shape != (n,):
             raise ValueError(
                 f"scenario {self.name!r}: starts {starts.shape}, goals {goals.shape} and radii "
@@ -117,16 +126,19 @@ class Scenario:
             raise ValueError(f"scenario {self.name!r}: obstacle arrays disagree in length")
         if np.any(orad <= 0):
             raise ValueError(f"scenario {self.name!r}: obstacle radii must be positive")
-        for key in ("dt", "reference_duration", "goal_tolerance"):
-            v = float(getattr(self, key))
-            if not np.isfinite(v) or v <= 0:
-                raise ValueError(f"scenario {self.name!r}: {key} must be positive, got {v}")
-            object.__setattr__(self, key, v)
-        steps = int(self.max_steps)
-        if steps < 0:
-            raise ValueError(f"scenario {self.name!r}: max_steps must be >= 1, got {steps}")
+        for key, unit in (("dt", "s"), ("reference_duration", "s"), ("goal_tolerance", "m")):
+            value = positive(f"scenario {self.name!r}: {key}", getattr(self, key), unit=unit)
+            object.__setattr__(self, key, value)
+        steps = integer(f"scenario {self.name!r}: max_steps", self.max_steps, minimum=0, maximum=MAX_STEPS)
         if steps == 0:
-            steps = math.ceil(1.5 * self.reference_duration / self.dt)
+            derived = 1.5 * self.reference_duration / self.dt
+            if derived > MAX_STEPS:
+                raise ValueError(
+                    f"scenario {self.name!r}: dt = {self.dt:g} s gives {derived:.3g} steps for a "
+                    f"{self.reference_duration:g} s reference; at most {MAX_STEPS} are supported "
+                    "(use a larger dt or set max_steps)"
+                )
+            steps = max(1, math.ceil(derived))
         object.__setattr__(self, "max_steps", steps)
         overlap = first_overlap(np.vstack([starts, ostarts]), np.concatenate([radii, orad]))
         if overlap is not None:
@@ -135,6 +147,13 @@ class Scenario:
         overlap = first_overlap(goals, radii)
         if overlap is not None:
             raise ValueError(f"scenario {self.name!r}: goals of agents {overlap[0]} and {overlap[1]} overlap")
+        static = ~np.any(ovel != 0.0, axis=1)
+        blocked = first_contact(goals, radii, ostarts[static], orad[static])
+        if blocked is not None:
+            k = int(np.flatnonzero(static)[blocked[1]])
+            raise ValueError(
+                f"scenario {self.name!r}: the goal of agent {blocked[0]} lies on static obstacle {k}"
+            )
 
     @property
     def n_agents(self) -> int:
@@ -165,17 +184,65 @@ class Scenario:
         return replace(self, **changes)
 
 
+#: Discs handled per KD-tree ball query in :func:`first_overlap` (bounds its memory).
+_QUERY_CHUNK = 4096
+
+
 def first_overlap(positions: np.ndarray, radii: np.ndarray) -> tuple[int, int] | None:
-    """First pair (i, j), i < j, of discs that overlap, or None."""
-    if len(positions) < 2:
+    """A pair (i, j), i < j, of discs (centres (n, 2), radii (n,), m) that overlap, or None.
+
+    O(n log n) with a KD-tree: the nearest neighbour of each disc decides for equal radii; with
+    mixed radii every disc also looks within twice its own radius (an overlapping pair lies
+    within ``2 max(r_i, r_j)`` of the larger disc). The pair reported is the first, in index
+    order, among the nearest-neighbour overlaps if there are any, else among all overlaps.
+    """
+    n = len(positions)
+    if n < 2:
         return None
-    d = np.linalg.norm(positions[:, None, :] - positions[None, :, :], axis=-1)
-    limit = radii[:, None] + radii[None, :]
-    bad = np.triu(d < limit, k=1)
-    if not bad.any():
+    positions = np.asarray(positions, dtype=float)
+    radii = np.asarray(radii, dtype=float)
+    tree = cKDTree(positions)
+    _, idx = tree.query(positions, k=2)
+    is_self = idx[:, 0] == np.arange(n)  # coincident points may come in either order
+    near = np.where(is_self, idx[:, 1], idx[:, 0])
+    near_d = np.linalg.norm(positions - positions[near], axis=1)  # as the all-pairs check computed it
+    bad = np.flatnonzero(near_d < radii + radii[near])
+    if len(bad):
+        i, j = int(bad[0]), int(near[bad[0]])
+        return min(i, j), max(i, j)
+    if radii.min() == radii.max():
         return None
-    i, j = np.argwhere(bad)[0]
-    return int(i), int(j)
+    best: tuple[int, int] | None = None
+    for start in range(0, n, _QUERY_CHUNK):
+        rows = np.arange(start, min(start + _QUERY_CHUNK, n))
+        found = tree.query_ball_point(positions[rows], r=2.0 * radii[rows], return_sorted=False)
+        counts = np.fromiter(map(len, found), dtype=np.intp, count=len(rows))
+        i = np.repeat(rows, counts)
+        j = np.fromiter((k for ball in found for k in ball), dtype=np.intp, count=int(counts.sum()))
+        d = np.linalg.norm(positions[i] - positions[j], axis=1)
+        hit = (i != j) & (d < radii[i] + radii[j])
+        if hit.any():
+            a, b = np.minimum(i[hit], j[hit]), np.maximum(i[hit], j[hit])
+            k = np.lexsort((b, a))[0]
+            pair = (int(a[k]), int(b[k]))
+            best = pair if best is None else min(best, pair)
+    return best
+
+
+def first_contact(a_pos: np.ndarray, a_rad: np.ndarray, b_pos: np.ndarray, b_rad: np.ndarray
+                  ) -> tuple[int, int] | None:  # fmt: skip
+    """A pair (i, k) of disc i of set a and disc k of set b that overlap, or None (KD-tree, m)."""
+    if not len(a_pos) or not len(b_pos):
+        return None
+    b_pos, b_rad = np.asarray(b_pos, dtype=float), np.asarray(b_rad, dtype=float)
+    found = cKDTree(np.asarray(a_pos, dtype=float)).query_ball_point(b_pos, r=b_rad + float(np.max(a_rad)))
+    best: tuple[int, int] | None = None
+    for k, ball in enumerate(found):
+        for i in sorted(ball):
+            if np.hypot(*(a_pos[i] - b_pos[k])) < a_rad[i] + b_rad[k]:
+                best = (i, k) if best is None else min(best, (i, k))
+                break
+    return best
 
 
 # ----------------------------------------------------------------------------------------
@@ -201,6 +268,7 @@ PAPER_LAYOUTS: dict[str, tuple[list, list]] = {
 
 def paper(name: str, radius: float = DEFAULT_RADIUS, **kw) -> Scenario:
     starts, goals = PAPER_LAYOUTS[name]
+    radius = positive("radius", radius, unit="m")
     n = len(starts)
     return Scenario(name, np.array(starts, float), np.array(goals, float), np.full(n, radius), **kw)
 
@@ -220,8 +288,13 @@ def circle(
     to diameter / speed; by default the reference takes 10 s for circles up to 4 m and keeps
     0.8 m/s beyond. ``radii`` gives per-agent radii (mixed-radius swaps).
     """
-    n = _positive_int("n_agents", n_agents, minimum=2)
+    n = integer("n_agents", n_agents, minimum=2, maximum=MAX_AGENTS)
+    agent_radius = positive("agent_radius", agent_radius, unit="m")
     r = np.full(n, agent_radius, float) if radii is None else np.resize(np.asarray(radii, float), n)
+    if circle_radius is not None:
+        circle_radius = positive("circle_radius", circle_radius, unit="m")
+    if speed is not None:
+        speed = positive("speed", speed, unit="m/s")
     if circle_radius is None:
         spacing = 5.0 * float(r.max())
         circle_radius = max(4.0, spacing / (2.0 * math.sin(math.pi / n)))
@@ -244,27 +317,90 @@ def random_pairs(
     clearance: float | None = None,
     **kw,
 ) -> Scenario:
-    """Seeded random start/goal pairs in a square arena ``[-arena, arena]^2``.
+    """Seeded random start/goal pairs in a square arena ``[-arena, arena]^2`` (m).
 
     Starts are mutually at least ``clearance`` apart (centre to centre, default 5 radii), and
-    so are goals; every goal is at least a quarter of the arena away from its start.
+    so are goals; every goal is at least ``arena / 2`` from its start (a quarter of the
+    square's side). ``ValueError`` if the draws cannot meet this rule.
+
+    Teams up to :data:`LEGACY_MAX_AGENTS` agents first run the original search (1000 goal
+    draws), so a seed gives the scene it always gave; larger teams, and the rare seeds where
+    that search fails, get goals matched to starts by random swaps until the rule holds.
     """
-    n = _positive_int("n_agents", n_agents, minimum=1)
+    n = integer("n_agents", n_agents, minimum=1, maximum=MAX_AGENTS)
+    agent_radius = positive("agent_radius", agent_radius, unit="m")
     rng = np.random.default_rng() if rng is None else rng
-    clearance = 5.0 * agent_radius if clearance is None else clearance
-    arena = max(3.0, clearance * math.sqrt(n) * 1.2) if arena is None else arena
-    starts = _poisson_points(rng, n, arena, clearance)
-    goals = np.empty_like(starts)
-    for _ in range(1000):
-        goals = _poisson_points(rng, n, arena, clearance)
+    clearance = 5.0 * agent_radius if clearance is None else positive("clearance", clearance, unit="m")
+    arena = max(3.0, clearance * math.sqrt(n) * 1.2) if arena is None else positive("arena", arena, unit="m")
+    travel = 0.5 * arena
+    starts = _poisson_points(rng, n, arena, clearance, "starts")
+    goals = _legacy_goals(rng, starts, arena, clearance) if n <= LEGACY_MAX_AGENTS else None
+    if goals is None:
+        goals = _matched_goals(rng, starts, arena, clearance)
+    if goals is None:
+        raise ValueError(
+            f"random{n}: could not give every agent a goal at least {travel:g} m (arena / 2) from its "
+            f"start in a {2 * arena:g} m square with goals {clearance:g} m apart; pass a larger arena"
+        )
+    return Scenario(f"random{n}", starts, goals, np.full(n, agent_radius), **kw)
+
+
+#: Candidate-to-point distances screened at once by :func:`_poisson_points` (bounds its memory).
+_SCREEN_ENTRIES = 1 << 20
+
+#: Candidate-to-point distances screened at once by :func:`_poisson_points` (bounds its memory).
+_SCREEN_ENTRIES = 1 << 20
+
+#: Teams up to this size run the original goal search first (the same scene for the same seed).
+#: That search breaks the rule for some seed at every team size tried from 32 agents on (32: seed
+#: 76, 33: 571, 34: 426, 35: 38, 36-64, 70, ..., 300: a seed below 30), so larger teams skip it.
+LEGACY_MAX_AGENTS = 31
+_LEGACY_TRIES = 1000
+_MATCH_TRIES = 20  # goal sets drawn by the swap matching before it gives up
+_SWAP_CANDIDATES = 64  # partners tried per violating agent and sweep
+
+
+def _legacy_goals(rng: np.random.Generator, starts: np.ndarray, arena: float, clearance: float
+                  ) -> np.ndarray | None:  # fmt: skip
+    """The original goal search, draw for draw: goals meeting the rule, or None after 1000 tries."""
+    n = len(starts)
+    for _ in range(_LEGACY_TRIES):
+        goals = _poisson_points(rng, n, arena, clearance, "goals")
         if np.all(np.linalg.norm(goals - starts, axis=1) >= 0.5 * arena):
-            break
+            return goals
         # reassign goals so that every agent travels: match far goals to starts greedily
         order = np.argsort(-np.linalg.norm(goals[:, None] - starts[None], axis=-1).sum(1))
         goals = goals[order]
         if np.all(np.linalg.norm(goals - starts, axis=1) >= 0.5 * arena):
-            break
-    return Scenario(f"random{n}", starts, goals, np.full(n, agent_radius), **kw)
+            return goals
+    return None
+
+
+def _matched_goals(rng: np.random.Generator, starts: np.ndarray, arena: float, clearance: float
+                   ) -> np.ndarray | None:  # fmt: skip
+    """Goals meeting the rule: a drawn goal set in random order, repaired by swaps; None if stuck.
+
+    A violating agent i swaps goals with a partner j when both then meet the rule, so every swap
+    removes at least one violation.
+    """
+    n, travel = len(starts), 0.5 * arena
+    for _ in range(_MATCH_TRIES):
+        goals = _poisson_points(rng, n, arena, clearance, "goals")[rng.permutation(n)]
+        for _sweep in range(8):
+            bad = np.flatnonzero(np.linalg.norm(goals - starts, axis=1) < travel)
+            if not len(bad):
+                return goals
+            for i in bad.tolist():
+                if np.hypot(*(goals[i] - starts[i])) >= travel:
+                    continue  # fixed by an earlier swap
+                j = rng.integers(n, size=min(n, _SWAP_CANDIDATES))
+                ok = (np.linalg.norm(goals[j] - starts[i], axis=1) >= travel) & (
+                    np.linalg.norm(goals[i] - starts[j], axis=1) >= travel
+                )
+                if ok.any():
+                    k = int(j[np.argmax(ok)])
+                    goals[[i, k]] = goals[[k, i]]
+    return None
 
 
 def crossing(
@@ -274,7 +410,10 @@ def crossing(
 
     Agents of a stream start side by side ``spacing`` apart, ``distance`` metres from the origin.
     """
-    n = _positive_int("n_agents", n_agents, minimum=2)
+    n = integer("n_agents", n_agents, minimum=2, maximum=MAX_AGENTS)
+    agent_radius = positive("agent_radius", agent_radius, unit="m")
+    spacing = positive("spacing", spacing, unit="m")
+    distance = positive("distance", distance, unit="m")
     n_east = (n + 1) // 2
     n_north = n - n_east
     off_e = (np.arange(n_east) - (n_east - 1) / 2) * spacing
@@ -302,7 +441,9 @@ def movers(
     """
     base = circle(n_agents, agent_radius=agent_radius, **kw)
     rng = np.random.default_rng() if rng is None else rng
-    m = _positive_int("n_obstacles", n_obstacles, minimum=0)
+    m = integer("n_obstacles", n_obstacles, minimum=0, maximum=MAX_AGENTS)
+    obstacle_radius = positive("obstacle_radius", obstacle_radius, unit="m")
+    obstacle_speed = number("obstacle_speed", obstacle_speed, minimum=0.0, unit="m/s")
     R = float(np.linalg.norm(base.starts[0]))
     ring = R + 1.0
     phase = rng.uniform(0, 2 * math.pi)
@@ -320,24 +461,50 @@ def movers(
     )
 
 
-def _poisson_points(rng: np.random.Generator, n: int, half: float, clearance: float) -> np.ndarray:
-    pts: list[np.ndarray] = []
-    for _ in range(200 * n + 1000):
-        p = rng.uniform(-half, half, size=2)
-        if all(np.hypot(*(p - q)) >= clearance for q in pts):
-            pts.append(p)
-            if len(pts) == n:
-                return np.array(pts)
-    raise ValueError(
-        f"could not place {n} points {clearance} m apart in a {2 * half} m square; "
-        "pass a larger arena or a smaller clearance"
-    )
+def _poisson_points(rng: np.random.Generator, n: int, half: float, clearance: float,
+                    what: str = "points") -> np.ndarray:  # fmt: skip
+    """(n, 2) points in ``[-half, half]^2`` pairwise >= ``clearance`` apart (m), by random
+    sequential addition of at most ``200 n + 1000`` uniform candidates.
+
+    Candidates are drawn and screened against the points kept so far in batches; the generator
+    is then left exactly where drawing them one at a time would leave it (the same points and
+    the same stream as one-at-a-time sampling).
+    """
+    limit = 200 * n + 1000
+    pts = np.empty((n, 2))
+    kept = used = 0
+    state = rng.bit_generator.state
+    while used < limit and kept < n:
+        size = min(limit - used, 2 * (n - kept) + 16, 2048, max(16, _SCREEN_ENTRIES // max(kept, 1)))
+        batch = rng.uniform(-half, half, size=(size, 2))
+        used += size
+        ids = np.flatnonzero(np.all(_distances(batch, pts[:kept]) >= clearance, axis=1))
+        # the survivors in drawing order: one is kept unless a survivor kept before it is too close
+        close = _distances(batch[ids], batch[ids]) < clearance
+        blocked = np.zeros(len(ids), dtype=bool)
+        for row, c in enumerate(ids.tolist()):
+            if blocked[row]:
+                continue
+            pts[kept] = batch[c]
+            kept += 1
+            if kept == n:
+                used += c + 1 - size
+                break
+            blocked |= close[row]
+    rng.bit_generator.state = state  # replay exactly the candidates used
+    for done in range(0, used, 1 << 16):
+        rng.uniform(-half, half, size=(min(1 << 16, used - done), 2))
+    if kept < n:
+        raise ValueError(
+            f"could not place {n} {what} {clearance:g} m apart in a {2 * half:g} m square; "
+            "pass a larger arena or a smaller clearance"
+        )
+    return pts
 
 
-def _positive_int(name: str, value, minimum: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < minimum:
-        raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
-    return int(value)
+def _distances(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """(len(a), len(b)) centre distances ``hypot(a_i - b_j)``, m."""
+    return np.hypot(a[:, None, 0] - b[None, :, 0], a[:, None, 1] - b[None, :, 1])
 
 
 def _paper_builder(name: str, rng: np.random.Generator, **options) -> Scenario:
@@ -354,7 +521,45 @@ SCENARIOS: dict[str, tuple[ScenarioBuilder, bool]] = {
     "random": (lambda rng, **o: random_pairs(rng=rng, **o), True),
     "crossing": (lambda rng, **o: crossing(**o), False),
     "movers": (lambda rng, **o: movers(rng=rng, **o), True),
+    "stress": (lambda rng, **o: _stress(rng, **o), True),
 }
+
+
+def _stress(rng: np.random.Generator, **options) -> Scenario:
+    from vo_env.stress import stress  # the family's own module (it imports this one)
+
+    return stress(rng, **options)
+
+
+#: Families whose scene comes from a generator of its own, seeded by the reset seed, so that the
+#: env's noise stream for a seed is the same as a scenario file of that scene gets (exact replays).
+OWN_SCENE_STREAM = frozenset({"stress"})
+_SCENE_STREAM_KEY = 0x5CE2E
+
+
+def scene_generator(name: str, seed: int | None, env_rng: np.random.Generator) -> np.random.Generator:
+    """The generator a seeded family draws its scene from at ``reset(seed)``.
+
+    ``env_rng`` itself for most families (their scene and noise share one stream); for
+    :data:`OWN_SCENE_STREAM`, a generator of its own keyed by ``seed`` (or, with no seed, by one
+    draw from ``env_rng``).
+    """
+    if name not in OWN_SCENE_STREAM:
+        return env_rng
+    entropy = int(seed) if seed is not None else int(env_rng.integers(2**63))
+    return np.random.default_rng([_SCENE_STREAM_KEY, entropy])
+
+
+def scenario_limits(name: str, **options) -> tuple[int, int] | None:
+    """(most agents, most obstacles) of a family whose team size changes with the seed, else None.
+
+    The environment sizes its agent list and state space by these (``stress`` only).
+    """
+    if name != "stress":
+        return None
+    from vo_env.stress import stress_limits
+
+    return stress_limits(**options)
 
 
 def make_scenario(name: str, rng: np.random.Generator | None = None, **options) -> Scenario:

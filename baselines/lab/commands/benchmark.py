@@ -7,6 +7,7 @@ Sub-commands (``vo-env benchmark --help`` lists the registered ones)::
     vo-env benchmark planner [--sizes 50 100 200] [--cvxpy-steps 40] [--episodes 1]
     vo-env benchmark shield [--episodes 10] [--predictive-horizon 10]
     vo-env benchmark sweep [--policy vo-mpc] [--scenario paper1] [--episodes 12] [--workers 2]
+    vo-env benchmark load [--sizes 10000 100000] [--format yaml]
     vo-env benchmark all [--out-dir results/benchmarks]   # every registered benchmark
 
 Results go to ``results/benchmarks/<name>.json`` unless ``--out`` is given; the file holds the
@@ -26,6 +27,8 @@ from __future__ import annotations
 import argparse
 import datetime as _dt
 import functools
+import json
+import math
 import multiprocessing as mp
 import os
 import platform
@@ -42,7 +45,9 @@ from typing import Any
 
 import numpy as np
 
+from agents.sb3_policy import TRUST_FLAG_HELP, trust_all_models
 from baselines.policy import Policy
+from vo_env import validation as check
 from vo_env.files import atomic_write_json
 from vo_env.provenance import cpu_model, daqp_build
 
@@ -248,19 +253,21 @@ def _mpe2_available() -> bool:
 @benchmark(
     "env",
     "env-steps per second of vo-env vs MPE2 simple_spread through the ParallelEnv API",
-    arg("--sizes", type=int, nargs="+", default=[6, 12, 50, 200], help="numbers of agents N"),
-    arg("--steps", type=int, default=300, help="env steps per timed run"),
-    arg("--repeats", type=int, default=3, help="timed runs per configuration (the median is reported)"),
-    arg("--warmup", type=int, default=50, help="untimed steps before the timed runs"),
+    arg("--sizes", type=check.cli_int(2, check.MAX_AGENTS), nargs="+", default=[6, 12, 50, 200],
+        help="numbers of agents N"),
+    arg("--steps", type=check.cli_int(1), default=300, help="env steps per timed run"),
+    arg("--repeats", type=check.cli_int(1), default=3,
+        help="timed runs per configuration (the median is reported)"),
+    arg("--warmup", type=check.cli_int(0), default=50, help="untimed steps before the timed runs"),
     arg(
         "--max-seconds",
-        type=float,
+        type=check.cli_float(0.0, open_min=True),
         default=20.0,
         help="cut a timed run short after this many seconds (MPE2 at N = 200 runs about 1 step/s)",
     ),
     arg("--no-paper4", action="store_true", help="skip the paper4 (N = 12) row"),
     arg("--no-mpe2", action="store_true", help="time vo-env only"),
-    arg("--seed", type=int, default=0),
+    arg("--seed", type=check.cli_int(0), default=0),
 )
 def env_benchmark(args: argparse.Namespace) -> BenchResult:
     if args.steps < 1 or args.repeats < 1 or args.warmup < 0:
@@ -688,15 +695,18 @@ def _planner_targets(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
 @benchmark(
     "planner",
     "VO-MPC ms per agent-step: fast path (dense QP + DAQP) vs the CVXPY reference, paper4 and big circles",
-    arg("--sizes", type=int, nargs="*", default=[50, 100, 200], help="circle swap sizes (none: paper4 only)"),
-    arg("--steps", type=int, default=None, help="cut fast-path episodes at this many steps (default: full)"),
-    arg("--cvxpy-steps", type=int, default=40, help="steps timed on the CVXPY path (0: skip CVXPY)"),
-    arg("--cvxpy-max-agents", type=int, default=50, help="skip CVXPY on circles larger than this"),
-    arg(
-        "--episodes", type=int, default=1, help="fast-path episodes per configuration (seeds seed, seed+1 ..)"
-    ),
+    arg("--sizes", type=check.cli_int(2, check.MAX_AGENTS), nargs="*", default=[50, 100, 200],
+        help="circle swap sizes (none: paper4 only)"),
+    arg("--steps", type=check.cli_int(1), default=None,
+        help="cut fast-path episodes at this many steps (default: full)"),
+    arg("--cvxpy-steps", type=check.cli_int(0), default=40,
+        help="steps timed on the CVXPY path (0: skip CVXPY)"),
+    arg("--cvxpy-max-agents", type=check.cli_int(0), default=50,
+        help="skip CVXPY on circles larger than this"),
+    arg("--episodes", type=check.cli_int(1), default=1,
+        help="fast-path episodes per configuration (seeds seed, seed+1 ..)"),
     arg("--no-paper4", action="store_true", help="skip the paper4 row"),
-    arg("--seed", type=int, default=0),
+    arg("--seed", type=check.cli_int(0), default=0),
 )
 def planner_benchmark(args: argparse.Namespace) -> BenchResult:
     """VO-MPC wall time per agent-step (ms) and per team step (ms), peak RSS (MiB), safety and goals.
@@ -823,11 +833,13 @@ class ShieldTiming(Policy):
 @benchmark(
     "shield",
     "VOShield filter cost per agent-step on paper4 (one-step and predictive), intervention rate",
-    arg("--episodes", type=int, default=10, help="episodes per variant (seeds seed, seed+1 ..)"),
-    arg("--steps", type=int, default=None, help="cut every episode at this many steps (default: full)"),
-    arg("--predictive-horizon", type=int, default=10, help="M of the predictive variant"),
+    arg("--episodes", type=check.cli_int(1), default=10, help="episodes per variant (seeds seed, seed+1 ..)"),
+    arg("--steps", type=check.cli_int(1), default=None,
+        help="cut every episode at this many steps (default: full)"),
+    arg("--predictive-horizon", type=check.cli_int(2, check.MAX_HORIZON), default=10,
+        help="M of the predictive variant"),
     arg("--scenario", default="paper4"),
-    arg("--seed", type=int, default=0),
+    arg("--seed", type=check.cli_int(0), default=0),
 )
 def shield_benchmark(args: argparse.Namespace) -> BenchResult:
     """Wall time of ``VOShield.filter`` per agent-step (ms), of the goal policy alone, interventions.
@@ -944,14 +956,18 @@ def _metrics(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
 @benchmark(
     "sweep",
     "episodes per second of baselines.evaluation.evaluate: serial vs local processes vs Ray",
-    arg("--policy", default="vo-mpc"),
+    arg("--policy", default="vo-mpc", help="a policy name (ppo:PATH: a pickle, see --trust-model)"),
     arg("--scenario", default="paper1"),
-    arg("--n-agents", type=int, default=None, help="agents of a generated scenario (circle, random ..)"),
-    arg("--episodes", type=int, default=12),
-    arg("--steps", type=int, default=None, help="cut every episode at this many steps (default: full)"),
-    arg("--workers", type=int, default=2, help="local processes / Ray workers of the parallel runs"),
+    arg("--n-agents", type=check.cli_int(1, check.MAX_AGENTS), default=None,
+        help="agents of a generated scenario (circle, random ..)"),
+    arg("--episodes", type=check.cli_int(1), default=12),
+    arg("--steps", type=check.cli_int(1), default=None,
+        help="cut every episode at this many steps (default: full)"),
+    arg("--workers", type=check.cli_int(2, 1024), default=2,
+        help="local processes / Ray workers of the parallel runs"),
     arg("--no-ray", action="store_true", help="skip the Ray backend even if Ray is installed"),
-    arg("--seed", type=int, default=0),
+    arg("--seed", type=check.cli_int(0), default=0),
+    arg("--trust-model", action="store_true", help=TRUST_FLAG_HELP),
 )
 def sweep_benchmark(args: argparse.Namespace) -> BenchResult:
     """Wall time (s) and episodes per second of one ``evaluate`` call per backend, same episodes.
@@ -964,6 +980,8 @@ def sweep_benchmark(args: argparse.Namespace) -> BenchResult:
 
     if args.episodes < 1 or args.workers < 2 or (args.steps is not None and args.steps < 1):
         raise SystemExit("--episodes and --steps must be >= 1, --workers >= 2")
+    if getattr(args, "trust_model", False):
+        trust_all_models()
     env_options: dict[str, Any] = {"scenario": args.scenario, "noise_scale": 1.0}
     if args.n_agents is not None:
         env_options["n_agents"] = args.n_agents
@@ -1063,17 +1081,126 @@ def sweep_benchmark(args: argparse.Namespace) -> BenchResult:
 
 
 # ----------------------------------------------------------------------------------------
+# load: a generated N-agent scenario file, loaded and reset (validation stays O(n log n))
+
+#: Issue #20's targets: (agents, seconds to load and reset, peak RSS in MiB).
+LOAD_TARGETS = ((10_000, 20.0, 2048.0), (100_000, 60.0, 8192.0))
+LOAD_SPACING = 0.5  # m between neighbouring starts (radius 0.1 m)
+
+
+def write_load_scenario(path: Path, n: int, fmt: str = "yaml") -> Path:
+    """An ``n``-agent scenario file: starts on a square grid ``LOAD_SPACING`` apart, each goal the
+    mirror image (x -> -x) of another agent's start, and four static discs outside the grid."""
+    side = math.ceil(math.sqrt(n))
+    grid = np.stack(np.divmod(np.arange(n), side), axis=1).astype(float) * LOAD_SPACING
+    starts = grid - grid.mean(axis=0)
+    goals = starts[::-1] * np.array([-1.0, 1.0])
+    edge = float(np.abs(starts).max()) + 2.0
+    obstacles = [[edge, 0.0], [-edge, 0.0], [0.0, edge], [0.0, -edge]]
+    if fmt == "json":
+        pairs = zip(starts.tolist(), goals.tolist(), strict=True)
+        agents = [{"start": s, "goal": g, "radius": 0.1} for s, g in pairs]
+        statics = [{"start": o, "velocity": [0.0, 0.0], "radius": 0.5} for o in obstacles]
+        data = {"name": f"load{n}", "agents": agents, "obstacles": statics}
+        path.write_text(json.dumps(data), encoding="utf-8")
+        return path
+    lines = [f"name: load{n}\n", "agents:\n"]
+    lines += [f"  - {{start: [{s[0]!r}, {s[1]!r}], goal: [{g[0]!r}, {g[1]!r}], radius: 0.1}}\n"
+              for s, g in zip(starts.tolist(), goals.tolist(), strict=True)]  # fmt: skip
+    lines += ["obstacles:\n"] + [f"  - {{start: [{o[0]!r}, {o[1]!r}], velocity: [0, 0], radius: 0.5}}\n"
+                                 for o in obstacles]  # fmt: skip
+    path.write_text("".join(lines), encoding="utf-8")
+    return path
+
+
+def load_job(path: str, seed: int) -> dict[str, Any]:
+    """In a fresh process: seconds to import vo_env, load the file (env construction), reset,
+    and one step of zero actions; peak RSS (MiB) after each."""
+    t0 = time.perf_counter()
+    import vo_env
+
+    t1 = time.perf_counter()
+    env = vo_env.parallel_env(scenario_file=path)
+    t2 = time.perf_counter()
+    rss_load = peak_rss_mib()
+    env.reset(seed=seed)
+    t3 = time.perf_counter()
+    rss_reset = peak_rss_mib()
+    env.step({a: np.zeros(2) for a in env.agents})
+    t4 = time.perf_counter()
+    return {"n_agents": env.scenario.n_agents, "import_s": t1 - t0, "load_s": t2 - t1, "reset_s": t3 - t2,
+            "step_s": t4 - t3, "load_reset_s": t3 - t1, "peak_rss_mib_load": rss_load,
+            "peak_rss_mib_reset": rss_reset, "peak_rss_mib": peak_rss_mib()}  # fmt: skip
+
+
+@benchmark(
+    "load",
+    "seconds and peak RSS to load and reset a generated N-agent scenario file",
+    arg("--sizes", type=check.cli_int(1, check.MAX_AGENTS), nargs="+", default=[10_000, 100_000],
+        help="numbers of agents N"),
+    arg("--format", choices=("yaml", "json"), default="yaml", help="scenario file format"),
+    arg("--seed", type=check.cli_int(0), default=0),
+)
+def load_benchmark(args: argparse.Namespace) -> BenchResult:
+    """Load (``parallel_env(scenario_file=...)``, which validates every field) and ``reset`` time
+    of an N-agent file, each N in a fresh process (its peak RSS is its own); then one step."""
+    import tempfile
+
+    rows = []
+    with tempfile.TemporaryDirectory(prefix="vo-env-load-") as tmp:
+        for n in args.sizes:
+            path = write_load_scenario(Path(tmp) / f"load{n}.{args.format}", n, args.format)
+            size_mb = path.stat().st_size / 1e6
+            result = run_in_fresh_process(load_job, str(path), args.seed)
+            rows.append({"n_agents": n, "file_mb": size_mb, **result})
+            done = result.get("error") or (f"load+reset {result['load_reset_s']:.1f} s, peak "
+                                           f"{result['peak_rss_mib']:.0f} MiB")  # fmt: skip
+            print(f"  N={n}: {done}", file=sys.stderr, flush=True)
+    targets = []
+    for n, seconds, mib in LOAD_TARGETS:
+        row = next((r for r in rows if r["n_agents"] == n and "error" not in r), None)
+        measured = None if row is None else f"{row['load_reset_s']:.1f} s, {row['peak_rss_mib']:.0f} MiB"
+        met = None if row is None else row["load_reset_s"] < seconds and row["peak_rss_mib"] < mib
+        targets.append(make_target(f"N = {n:,}", f"load + reset < {seconds:g} s within {mib:g} MiB", measured,
+                                   met))  # fmt: skip
+    lines = ["| N | file (MB) | load (s) | reset (s) | load + reset (s) | one step (s) | peak RSS (MiB) |",
+             "|---:|---:|---:|---:|---:|---:|---:|"]  # fmt: skip
+    for r in rows:
+        if "error" in r:
+            lines.append(f"| {r['n_agents']:,} | {r['file_mb']:.1f} | {r['error']} | | | | |")
+            continue
+        lines.append(f"| {r['n_agents']:,} | {r['file_mb']:.1f} | {r['load_s']:.2f} | {r['reset_s']:.2f} | "
+                     f"{r['load_reset_s']:.2f} | {r['step_s']:.2f} | {r['peak_rss_mib']:.0f} |")  # fmt: skip
+    notes = [
+        f"A {args.format.upper()} file of N agents on a grid ({LOAD_SPACING} m apart, radius 0.1 m, goals "
+        "mirrored) and 4 static discs; each N in a fresh process. Load = `vo_env.parallel_env(scenario_file"
+        "=...)`: parsing, every field's validation, the KD-tree overlap checks and the env's spaces; reset "
+        "= `env.reset(seed)`; peak RSS of that process (Python and the imports included).",
+        *(target_note(t) for t in targets),
+    ]
+    data = {"config": {"sizes": args.sizes, "format": args.format, "seed": args.seed}, "rows": rows,
+            "targets": targets}  # fmt: skip
+    return BenchResult(data, "\n".join(lines), notes)
+
+
+# ----------------------------------------------------------------------------------------
 # Command line
 
 
-def run_benchmark(bench: Benchmark, args: argparse.Namespace, out: str | Path | None) -> Path:
+def output_path(bench: Benchmark, out: str | Path | None) -> Path:
+    """The JSON file ``--out`` names (a directory: ``<name>.json`` in it), once it can be written
+    (ValueError otherwise): checked before a long run, not after it."""
     path = Path(out) if out is not None else DEFAULT_DIR / f"{bench.name}.json"
     if path.is_dir() or str(out).endswith(("/", os.sep)):  # a directory: the default name in it
         path = path / f"{bench.name}.json"
-    try:  # before a long run, not after it
-        path.parent.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise SystemExit(f"--out: cannot create directory {path.parent}: {exc}") from None
+    return check.output_file("--out", path)
+
+
+def run_benchmark(bench: Benchmark, args: argparse.Namespace, out: str | Path | None) -> Path:
+    try:
+        path = output_path(bench, out)
+    except ValueError as exc:
+        raise SystemExit(f"error: {exc}") from None
     date = _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
     machine = machine_info()
     print(header(bench.name, date, machine) + "\n", flush=True)
@@ -1122,7 +1249,14 @@ def default_args(bench: Benchmark) -> argparse.Namespace:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:  # where the results go, before any benchmark runs
+        for name in BENCHMARKS if args.command == "all" else [args.command]:
+            out = args.out_dir / f"{name}.json" if args.command == "all" else args.out
+            output_path(BENCHMARKS[name], out)
+    except ValueError as exc:
+        parser.error(str(exc))
     if args.command == "all":
         for bench in BENCHMARKS.values():
             run_benchmark(bench, default_args(bench), args.out_dir / f"{bench.name}.json")

@@ -21,6 +21,9 @@ Examples::
 
     vo-env compare --workers 2                 # >= 100 episodes per cell (long)
     vo-env compare --quick                     # a smoke run
+
+SB3 model files are pickles (loading one runs any code it holds): the shipped models load as
+they are (their SHA-256 is in ``models/SHA256SUMS``); other ``--models`` need ``--trust-model``.
 """
 
 from __future__ import annotations
@@ -30,9 +33,11 @@ import sys
 from datetime import datetime, timezone
 from pathlib import Path
 
+from agents.sb3_policy import PICKLE_WARNING, TRUST_FLAG_HELP, trust_all_models
 from baselines.evaluation import EvalSpec, run_episode, summarize
-from baselines.experiments import Cell, CellStore
+from baselines.experiments import Cell, CellMismatchError, CellStore, ResultsFileError
 from vo_env import plotting
+from vo_env import validation as check
 from vo_env.files import atomic_write_text
 from vo_env.provenance import cpu_model
 
@@ -53,24 +58,32 @@ def parse_args(argv=None) -> argparse.Namespace:
             str(MODELS / m)
             for m in ("ppo_circle6.zip", "ppo_circle6_hold.zip", "ppo_mix.zip", "ppo_mix_hold.zip")
         ),
-        help="comma-separated SB3 models trained without the shield (trusted files)",
+        help=f"comma-separated SB3 models trained without the shield. {PICKLE_WARNING}",
     )
     p.add_argument("--shield-model", default=str(MODELS / "ppo_shield_mix_pen.zip"),
                    help="SB3 model trained with the shield in the loop, run with and without it "
-                        "(skipped if missing)")  # fmt: skip
+                        "(skipped if missing; a pickle, as --models)")  # fmt: skip
     p.add_argument("--policies", help="comma-separated policy names (default: the list above)")
     p.add_argument("--scenarios", default=",".join(SCENARIOS), help=f"from {', '.join(SCENARIOS)}")
     p.add_argument("--shield-horizons", default="1,10",
                    help="comma-separated shield horizons M (steps) each shielded policy runs with: "
                         "1 the one-step filter, M > 1 the predictive filter (default 1,10)")  # fmt: skip
-    p.add_argument("--episodes", type=int, default=100)
-    p.add_argument("--noise", type=float, default=1.0)
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--max-steps", type=int, help="override the scenarios' step limit")
-    p.add_argument("--workers", type=int, default=2)
+    p.add_argument("--episodes", type=check.cli_int(1, 10_000_000), default=100)
+    p.add_argument("--noise", type=check.cli_float(0.0, check.MAX_NOISE_SCALE), default=1.0)
+    p.add_argument("--seed", type=check.cli_int(0), default=0)
+    p.add_argument("--max-steps", type=check.cli_int(1, check.MAX_STEPS),
+                   help="override the scenarios' step limit")  # fmt: skip
+    p.add_argument("--workers", type=check.cli_int(1, 1024), default=2)
     p.add_argument("--quick", action="store_true", help="2 episodes of 40 steps per cell")
+    p.add_argument("--trust-model", action="store_true", help=TRUST_FLAG_HELP)
     p.add_argument("--quiet", action="store_true")
     args = p.parse_args(argv)
+    try:  # the report's folder, before any episode runs
+        check.output_dir("--out", args.out)
+    except ValueError as exc:
+        p.error(str(exc))
+    if args.trust_model:
+        trust_all_models()
     if args.quick:
         args.episodes, args.max_steps = 2, args.max_steps or 40
     if args.episodes < 1:
@@ -157,21 +170,30 @@ def main(argv=None) -> int:
         return 2
     store = CellStore(args.out / "cells")
     try:
-        store.run(all_cells, workers=args.workers, progress=not args.quiet, desc="compare")
-    finally:
-        figure = shield_plot(args, args.out)
-        report = "\n".join([
-            "# Learned policies and planners, with and without the shield", "",
-            f"{datetime.now(timezone.utc):%Y-%m-%d %H:%M} UTC, {cpu_model()}, noise x{args.noise:g}, "
-            f"seeds {args.seed}..{args.seed + args.episodes - 1} per cell.", "",
-            f"Command: `vo-env compare {' '.join(sys.argv[1:] if argv is None else argv)}`", "",
-            table(store, all_cells), "",
-            f"![shield interventions]({figure.relative_to(args.out)})", "",
-        ])  # fmt: skip
-        atomic_write_text(args.out / "report.md", report)
-        print(table(store, all_cells))
-        print(f"wrote {args.out / 'report.md'}")
+        try:
+            store.run(all_cells, workers=args.workers, progress=not args.quiet, desc="compare")
+        finally:
+            write_report(args, argv, store, all_cells)
+    except (CellMismatchError, ResultsFileError) as exc:  # saved results that cannot be used
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
     return 0
+
+
+def write_report(args, argv, store: CellStore, all_cells: list[Cell]) -> None:
+    """``report.md`` (the table and the shield plot) from the saved cells."""
+    figure = shield_plot(args, args.out)
+    report = "\n".join([
+        "# Learned policies and planners, with and without the shield", "",
+        f"{datetime.now(timezone.utc):%Y-%m-%d %H:%M} UTC, {cpu_model()}, noise x{args.noise:g}, "
+        f"seeds {args.seed}..{args.seed + args.episodes - 1} per cell.", "",
+        f"Command: `vo-env compare {' '.join(sys.argv[1:] if argv is None else argv)}`", "",
+        table(store, all_cells), "",
+        f"![shield interventions]({figure.relative_to(args.out)})", "",
+    ])  # fmt: skip
+    atomic_write_text(args.out / "report.md", report)
+    print(table(store, all_cells))
+    print(f"wrote {args.out / 'report.md'}")
 
 
 if __name__ == "__main__":

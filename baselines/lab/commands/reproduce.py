@@ -63,9 +63,11 @@ import numpy as np
 from scipy.optimize import brentq
 from scipy.special import erf, erfinv, ndtr
 
+from agents.sb3_policy import PICKLE_WARNING, TRUST_FLAG_HELP, trust_all_models
 from baselines.evaluation import EvalSpec, one_blas_thread, run_episode, summarize, wilson_interval
-from baselines.experiments import Cell, CellStore, canonical
+from baselines.experiments import Cell, CellMismatchError, CellStore, ResultsFileError, canonical
 from vo_env import geometry, plotting
+from vo_env import validation as check
 from vo_env.files import atomic_write_json, atomic_write_text
 from vo_env.provenance import cpu_model
 
@@ -176,14 +178,17 @@ def parse_args(argv=None) -> Config:
     p.add_argument("--workers", type=int, default=2, help="local worker processes (table cells)")
     p.add_argument("--seed", type=int, default=0, help="base seed; episode e uses seed+e")
     p.add_argument("--episodes", type=int, help="episodes per Table II cell (default 100, quick 2)")
-    p.add_argument("--policies", type=_csv(str), default=TABLE_POLICIES, help="Table II planners")
+    p.add_argument("--policies", type=_csv(str), default=TABLE_POLICIES,
+                   help=f"Table II planners (ppo:PATH: {PICKLE_WARNING})")  # fmt: skip
     p.add_argument("--noise", type=_csv(float), help="noise scales (default 0.25,1,4; quick 1)")
     p.add_argument("--scenario", default="paper4", help="Table II scenario (default paper4)")
     p.add_argument("--max-steps", type=int, help="step limit of every episode (quick 30)")
     p.add_argument("--scenes", type=_csv(str), help=f"scenes part, from {','.join(SCENES)} (default all)")
-    p.add_argument("--scene-policies", type=_csv(str), default=SCENE_POLICIES, help="scenes part planners")
+    p.add_argument("--scene-policies", type=_csv(str), default=SCENE_POLICIES,
+                   help="scenes part planners (ppo:PATH: a pickle, see --trust-model)")  # fmt: skip
     p.add_argument("--scene-noise", type=_csv(float), help="scenes part noise scales (default 0.25,1,4)")
-    p.add_argument("--timing-policy", default="vo-mpc")
+    p.add_argument("--timing-policy", default="vo-mpc",
+                   help="a policy name (ppo:PATH: a pickle, see --trust-model)")  # fmt: skip
     p.add_argument("--timing-sizes", type=_csv(int), help="team sizes (default 4,...,48; quick 4,8)")
     p.add_argument("--timing-steps", type=int, help="steps per timing run (default 150; quick 20)")
     p.add_argument("--samples", type=int, help="Monte Carlo samples per case (default 20000)")
@@ -194,6 +199,7 @@ def parse_args(argv=None) -> Config:
         metavar="POLICY:KEY=VALUE",
         help="option for one planner (repeatable), VALUE parsed as JSON if possible",
     )
+    p.add_argument("--trust-model", action="store_true", help=TRUST_FLAG_HELP)
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     a = p.parse_args(argv)
     base = QUICK if a.quick else FULL
@@ -242,6 +248,21 @@ def parse_args(argv=None) -> Config:
         p.error("--max-steps must be >= 1")
     if any(s < 0 for s in (*cfg.noise, *cfg.scene_noise)):
         p.error("--noise scales must be >= 0")
+    try:  # the same limits as the env's, and a results folder that can be written, before any work
+        check.integer("--seed", cfg.seed, minimum=0)
+        check.integer("--workers", cfg.workers, minimum=1, maximum=1024)
+        check.integer("--episodes", cfg.episodes, minimum=1, maximum=10_000_000)
+        if cfg.max_steps is not None:
+            check.integer("--max-steps", cfg.max_steps, maximum=check.MAX_STEPS)
+        for s in (*cfg.noise, *cfg.scene_noise):
+            check.number("--noise/--scene-noise", s, minimum=0.0, maximum=check.MAX_NOISE_SCALE)
+        for n in cfg.timing_sizes:
+            check.integer("--timing-sizes", n, minimum=2, maximum=check.MAX_AGENTS)
+        check.output_dir("--out", cfg.out)
+    except ValueError as exc:
+        p.error(str(exc))
+    if a.trust_model:
+        trust_all_models()
     return cfg
 
 
@@ -286,6 +307,20 @@ def timing_cells(cfg: Config) -> list[tuple[int, Cell]]:
 
 def _log(msg: str) -> None:
     print(msg, flush=True)
+
+
+def _saved_json(path: Path) -> Any:
+    """The JSON object saved in ``path``, or None, with a warning naming the file, if it is not a
+    readable JSON object (a damaged results file is left out of the report, never a crash)."""
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        _log(f"warning: {path}: unreadable results file ({exc}); left out (delete it to run it again)")
+        return None
+    if not isinstance(data, dict):
+        _log(f"warning: {path}: not a JSON object; left out (delete it to run it again)")
+        return None
+    return data
 
 
 # ============================================================================ figures (Fig. 5, 6)
@@ -449,12 +484,10 @@ def run_calibration(cfg: Config) -> None:
     path = cfg.out / "calibration.json"
     conf = calibration_config(cfg)
     if path.exists():
-        try:
-            if json.loads(path.read_text(encoding="utf-8")).get("config") == conf:
-                _log("calibration: cached")
-                return
-        except json.JSONDecodeError:
-            pass
+        saved = _saved_json(path)
+        if saved is not None and saved.get("config") == conf:
+            _log("calibration: cached")
+            return
     t0 = time.perf_counter()
     cases = calibrate(cfg.samples, cfg.seed)
     atomic_write_json(path, {"config": conf, "cases": cases})
@@ -550,7 +583,11 @@ def section_figures(cfg: Config, figdir: Path) -> tuple[list[str], dict]:
         if not (npz.exists() and meta.exists()):
             outcome_rows.append([scenario, "not run yet", "", "", "", "", ""])
             continue
-        row = json.loads(meta.read_text(encoding="utf-8"))["metrics"]
+        saved = _saved_json(meta)
+        if saved is None or not isinstance(saved.get("metrics"), dict):
+            outcome_rows.append([scenario, "unreadable results file", "", "", "", "", ""])
+            continue
+        row = saved["metrics"]
         data[scenario] = row
         with np.load(npz) as f:
             log = {k: f[k] for k in f.files}
@@ -799,8 +836,9 @@ def section_timing(cfg: Config, figdir: Path) -> tuple[list[str], list[dict]]:
     found = []
     for _n, cell in timing_cells(cfg):
         path = _timing_path(cfg, cell)
-        if path.exists():
-            found.append(json.loads(path.read_text(encoding="utf-8")))
+        saved = _saved_json(path) if path.exists() else None
+        if saved is not None:
+            found.append(saved)
     lines.append(
         f"Circle swaps (agents on a circle of radius >= 4 m, each to the antipode, noise x1, seed "
         f"{cfg.seed}), {cfg.timing_steps} steps each (the agents meet in the centre at about 5 s = "
@@ -872,7 +910,10 @@ def section_calibration(cfg: Config, figdir: Path) -> tuple[list[str], dict | No
     path = cfg.out / "calibration.json"
     if not path.exists():
         return [*lines, "Not run yet.", ""], None
-    data = json.loads(path.read_text(encoding="utf-8"))
+    data = _saved_json(path)
+    if data is None or "cases" not in data or "config" not in data:
+        return [*lines, f"Unreadable `{path.name}` (see the warning above); delete it to run it again.",
+                ""], None  # fmt: skip
     cases = data["cases"]
     n = data["config"]["samples"]
     lines.append(
@@ -1068,9 +1109,16 @@ def main(argv=None) -> int:
                 file=sys.stderr,
             )
             code = 130
+        except (CellMismatchError, ResultsFileError) as exc:  # saved results that cannot be used
+            print(f"error: {exc}", file=sys.stderr)
+            return 2
     cfg.out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    report = build_report(cfg, store, info, command, timings)
+    try:
+        report = build_report(cfg, store, info, command, timings)
+    except (CellMismatchError, ResultsFileError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
     _log(f"report: {report} ({time.perf_counter() - t0:.1f} s)")
     return code
 

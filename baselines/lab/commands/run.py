@@ -8,6 +8,10 @@ Writes under --out: ``trajectories.png`` (2-D, with references), ``trajectories_
 Example::
 
     vo-env run --policy vo-mpc --scenario paper4 --out results/main
+
+``ppo:PATH`` policies: SB3 model files are pickles (loading one runs any code it holds); files
+other than the shipped models need ``--trust-model``. A bad flag value, or an ``--out`` that is
+not a writable folder, is an ``error:`` line and exit status 2 before the episode runs.
 """
 
 from __future__ import annotations
@@ -16,27 +20,44 @@ import argparse
 import sys
 from pathlib import Path
 
+from agents.sb3_policy import PICKLE_WARNING, TRUST_FLAG_HELP, trust_all_models
 from baselines.evaluation import EvalSpec, run_episode
 from baselines.registry import policy_names
 from vo_env import plotting
+from vo_env import validation as check
 from vo_env.files import atomic_write_json
 from vo_env.scenarios import SCENARIOS
 
 
 def parse_args(argv=None) -> argparse.Namespace:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--policy", default="vo-mpc", help=f"one of: {', '.join(policy_names())}")
+    p.add_argument("--policy", default="vo-mpc",
+                   help=f"one of: {', '.join(policy_names())}. {PICKLE_WARNING}")  # fmt: skip
     src = p.add_mutually_exclusive_group()
     src.add_argument("--scenario", default="paper4", help=f"one of: {', '.join(SCENARIOS)}")
     src.add_argument("--scenario-file", type=Path, help="a YAML or JSON scenario file")
-    p.add_argument("--n-agents", type=int, help="number of agents (generated scenarios)")
-    p.add_argument("--noise-scale", type=float, default=1.0)
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--max-steps", type=int)
+    p.add_argument("--n-agents", type=check.cli_int(1, check.MAX_AGENTS),
+                   help="number of agents (generated scenarios)")  # fmt: skip
+    p.add_argument("--noise-scale", type=check.cli_float(0.0, check.MAX_NOISE_SCALE), default=1.0)
+    p.add_argument("--seed", type=check.cli_int(0), default=0)
+    p.add_argument("--max-steps", type=check.cli_int(1, check.MAX_STEPS))
     p.add_argument("--out", type=Path, default=Path("results/run"))
-    p.add_argument("--max-frames", type=int, default=150, help="animation frames (subsampled)")
+    p.add_argument("--max-frames", type=check.cli_int(1, 100_000), default=150,
+                   help="animation frames (subsampled)")  # fmt: skip
     p.add_argument("--no-animation", action="store_true")
-    return p.parse_args(argv)
+    p.add_argument("--trust-model", action="store_true", help=TRUST_FLAG_HELP)
+    args = p.parse_args(argv)
+    try:  # before the episode runs
+        check.output_dir("--out", args.out)
+    except ValueError as exc:
+        p.error(str(exc))
+    if args.trust_model:
+        trust_all_models()
+    return args
+
+
+def _num(x: float | None, spec: str) -> str:
+    return "-" if x is None else format(x, spec)
 
 
 def main(argv=None) -> int:
@@ -54,6 +75,8 @@ def main(argv=None) -> int:
     try:
         env = spec.make_env()
         policy = spec.make_policy()
+        env.reset(seed=args.seed)  # a policy that cannot act in this env says so now
+        policy.reset(env, seed=args.seed)
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
@@ -73,11 +96,10 @@ def main(argv=None) -> int:
     atomic_write_json(out / "episode.json", {"policy": args.policy, "seed": args.seed, "metrics": row})
     print(title)
     print(f"  collision-free: {row['success']}   all goals reached: {row['goal_reached']}")
-    ttg = row["mean_time_to_goal"]
-    ttg_text = "-" if ttg is None else f"{ttg:.2f}"
     print(
-        f"  min distance {row['min_distance']:.3f} m   mean time to goal {ttg_text} s"
-        f"   solve {row['solve_ms_median']:.3f} ms per agent-step (median)"
+        f"  min distance {_num(row['min_distance'], '.3f')} m   mean time to goal "
+        f"{_num(row['mean_time_to_goal'], '.2f')} s   solve {_num(row['solve_ms_median'], '.3f')} ms per "
+        "agent-step (median)"
     )
     for path in [*written, out / "episode.json", out / "trajectory.npz"]:
         print(f"  wrote {path}")

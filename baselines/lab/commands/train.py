@@ -52,10 +52,11 @@ from stable_baselines3.common.callbacks import BaseCallback, CallbackList, Check
 from stable_baselines3.common.logger import configure
 
 import vo_env
-from agents.sb3_policy import ADAPTER_ATTR
+from agents.sb3_policy import ADAPTER_ATTR, trust_model_file
 from agents.vec_env import MultiAgentVecEnv
 from agents.wrappers import ObsScales, ScaleActions, ScaleObservations, observation_scale
 from baselines.evaluation import EvalSpec, evaluate, summarize
+from vo_env import validation as check
 from vo_env.files import atomic_write_json
 
 #: Training env j of a run with seed S starts from reset seed TRAIN_SEED_BASE + 1000 S + j.
@@ -136,6 +137,7 @@ class Args:
         for key in ("total_timesteps", "n_envs", "torch_threads", "n_steps", "n_epochs", "batch_size"):
             if getattr(self, key) < 1:
                 raise ValueError(f"--{key.replace('_', '-')} must be >= 1")
+        self._check_numbers()
         if not (np.isfinite(self.intervention_penalty) and self.intervention_penalty >= 0):
             raise ValueError("--intervention-penalty must be a number >= 0")
         if self.intervention_penalty and not self.shield:
@@ -156,6 +158,30 @@ class Args:
             self.name = f"{self.algo}_{label}_s{self.seed}"
         if self.out is None:
             self.out = str(Path("runs") / self.name)
+
+
+    def _check_numbers(self) -> None:
+        """Finite numbers in range for the float options, seeds >= 0 (:mod:`vo_env.validation`)."""
+
+        def flag(key: str) -> str:
+            return "--" + key.replace("_", "-")
+
+        for key in ("seed", "eval_seed"):
+            check.integer(flag(key), getattr(self, key), minimum=0)
+        check.number("--noise-scale", self.noise_scale, minimum=0.0, maximum=check.MAX_NOISE_SCALE)
+        for key in ("learning_rate", "obs_length_scale", "obs_velocity_scale", "obs_radius_scale",
+                    "clip_range", "max_grad_norm"):  # fmt: skip
+            check.positive(flag(key), getattr(self, key))
+        for key in ("gamma", "gae_lambda", "tau"):
+            check.number(flag(key), getattr(self, key), minimum=0.0, maximum=1.0)
+        for key in ("at_goal_reward", "ent_coef", "vf_coef", "log_std_init", "intervention_penalty"):
+            check.number(flag(key), getattr(self, key), maximum=check.MAX_WEIGHT)
+        if self.target_kl is not None:
+            check.positive("--target-kl", self.target_kl)
+        if self.max_steps is not None:
+            check.integer("--max-steps", self.max_steps, minimum=1, maximum=check.MAX_STEPS)
+        if any(n < 1 for n in self.net_arch):
+            raise ValueError(f"--net-arch sizes must be >= 1, got {list(self.net_arch)}")
 
 
 def parse_args(argv: list[str] | None = None) -> Args:
@@ -181,7 +207,9 @@ def parse_args(argv: list[str] | None = None) -> Args:
         parser.add_argument(flag, **kw)
     ns = parser.parse_args(argv)
     try:
-        return Args(**vars(ns))
+        args = Args(**vars(ns))
+        check.output_dir("--out", args.out)  # before training, not after it
+        return args
     except ValueError as exc:
         parser.error(str(exc))
         raise  # unreachable
@@ -307,6 +335,7 @@ def evaluate_model(model: BaseAlgorithm, path: Path, args: Args) -> dict[str, An
     ``per_scene`` holds each scene's own.
     """
     model.save(path)
+    trust_model_file(path)  # written just now by this run: safe to load back (a pickle)
     policy = f"ppo+shield:{path}" if args.shield else f"ppo:{path}"
     rows, per_scene = [], {}
     for scene in scene_list(args):
