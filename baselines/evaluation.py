@@ -19,6 +19,9 @@ import numpy as np
 import vo_env
 from baselines.registry import make_policy
 
+#: A reported slack above this counts as a softened step (``softened`` in the episode row).
+SOFTENED_SLACK = 1e-6
+
 
 @dataclass(frozen=True)
 class EvalSpec:
@@ -40,12 +43,13 @@ def run_episode(env, policy, seed: int, log_markers: bool = False) -> dict[str, 
 
     Telemetry: ``solve_ms_median`` / ``solve_ms_p90`` (policy wall time per agent per step,
     ms), ``interventions`` and ``intervention_rate`` (when the policy reports ``intervened``),
-    ``fallbacks`` (steps x agents where the policy reported a fallback), ``max_slack``.
+    ``fallbacks`` (steps x agents where the policy reported a fallback), ``max_slack``,
+    ``softened`` (steps x agents whose constraints were softened: slack > 1e-6).
     """
     observations, infos = env.reset(seed=seed)
     policy.reset(env, seed=seed)
     per_agent_ms: list[float] = []
-    interventions = fallbacks = agent_steps = 0
+    interventions = fallbacks = softened = agent_steps = 0
     reports_intervention = False
     max_slack = 0.0
     while env.agents:
@@ -67,7 +71,9 @@ def run_episode(env, policy, seed: int, log_markers: bool = False) -> dict[str, 
                         mark[env.agent_name_mapping[a]] = bool(t.get("intervened"))
                     env.episode_log.mark("shield_intervened", mark)
             fallbacks += sum(bool(t.get("fallback")) for t in tele.values())
-            max_slack = max([max_slack, *(float(t.get("slack", 0.0)) for t in tele.values())])
+            slacks = [float(t.get("slack", 0.0)) for t in tele.values()]
+            max_slack = max([max_slack, *slacks])
+            softened += sum(x > SOFTENED_SLACK for x in slacks)
         observations, _, _, _, infos = env.step(actions)
         # PettingZoo returns the agents that just finished too; act only for live ones
         live_agents = env.agents
@@ -82,6 +88,7 @@ def run_episode(env, policy, seed: int, log_markers: bool = False) -> dict[str, 
     row["agent_steps"] = agent_steps
     row["fallbacks"] = fallbacks
     row["max_slack"] = max_slack
+    row["softened"] = softened
     if reports_intervention:
         row["interventions"] = interventions
         row["intervention_rate"] = interventions / max(agent_steps, 1)

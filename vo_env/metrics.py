@@ -3,6 +3,10 @@
 A collision is a centre distance below r_i + r_j between two agents or between an agent and an
 obstacle (docs/design.md s.6); obstacle-obstacle contacts do not count. An agent has reached its
 goal when its centre is within the goal tolerance; its time to goal is the first such time.
+
+Each collision (the onset of a contact between one pair) is also counted by kind
+(:data:`COLLISION_KINDS`): two agents; an agent and a moving obstacle; an agent and a static one
+(zero velocity); or a mover striking an agent that had already finished and holds its position.
 """
 
 from __future__ import annotations
@@ -20,6 +24,9 @@ from vo_env.sensing import BRUTE_FORCE_MAX
 #: closer than this many metres beyond the sum of the two largest radii (larger ones are
 #: irrelevant to safety); ``min_clearance`` saturates at this value.
 CLEARANCE_HORIZON = 1.0
+
+#: The kinds a collision is counted under (``summary()["collisions_by_kind"]``).
+COLLISION_KINDS = ("agent-agent", "agent-mover", "agent-static", "mover-parked")
 
 
 def close_pairs(
@@ -86,6 +93,8 @@ class EpisodeStats:
     path_length: np.ndarray = field(default=None)  # type: ignore[assignment]
     effort: np.ndarray = field(default=None)  # type: ignore[assignment]
     colliding_agents: np.ndarray = field(default=None)  # type: ignore[assignment]
+    static_obstacles: np.ndarray | None = None  # (m,) bool: obstacles that never move
+    collisions_by_kind: dict = field(default_factory=lambda: dict.fromkeys(COLLISION_KINDS, 0))
     _in_contact: set = field(default_factory=set)
     _last_pos: np.ndarray | None = None
 
@@ -104,6 +113,7 @@ class EpisodeStats:
         *,
         goal_distance: np.ndarray | None = None,
         action_sq: np.ndarray | None = None,
+        parked: np.ndarray | None = None,
     ) -> tuple[np.ndarray, np.ndarray]:
         """Record one time step.
 
@@ -113,6 +123,7 @@ class EpisodeStats:
             actions: (n, 2) applied accelerations of this step (m/s^2), None at reset.
             goal_distance: optional (n,) ``|p_i - goal_i|`` if the caller has it already (m).
             action_sq: optional (n,) ``|u_i|^2`` of ``actions`` if the caller has it already.
+            parked: optional (n,) bool, agents that have finished and hold their position.
 
         Returns:
             (collided, nearest_clearance): (n,) bool, agents in collision now, and (n,) each
@@ -137,7 +148,10 @@ class EpisodeStats:
             pairs_now = set()
             self.min_clearance = min(self.min_clearance, margin)
         if pairs_now or self._in_contact:
-            self.collision_events += len(pairs_now - self._in_contact)
+            onsets = pairs_now - self._in_contact
+            self.collision_events += len(onsets)
+            for a, b in onsets:
+                self.collisions_by_kind[self._kind(a, b, parked)] += 1
             self._in_contact = pairs_now
             self.collision_steps += bool(pairs_now)
             self.colliding_agents |= collided
@@ -162,6 +176,15 @@ class EpisodeStats:
         self._at_goal = at_goal
         return collided, nearest
 
+    def _kind(self, agent: int, other: int, parked: np.ndarray | None) -> str:
+        """The kind of a contact between ``agent`` (an agent) and entity ``other``."""
+        if other < self.n_agents:
+            return "agent-agent"
+        k = other - self.n_agents
+        if self.static_obstacles is not None and self.static_obstacles[k]:
+            return "agent-static"
+        return "mover-parked" if parked is not None and parked[agent] else "agent-mover"
+
     def summary(self) -> dict:
         """Plain-JSON dict of this episode's metrics."""
         ttg = self.time_to_goal
@@ -174,6 +197,7 @@ class EpisodeStats:
             "goal_reached": bool(at_goal.all()),
             "agents_at_goal": int(at_goal.sum()),
             "collisions": self.collision_events,
+            "collisions_by_kind": dict(self.collisions_by_kind),
             "collision_steps": self.collision_steps,
             "agents_in_collision": int(self.colliding_agents.sum()),
             "min_distance": _finite_or_none(self.min_distance),

@@ -9,6 +9,11 @@ per-step disturbance is ``w = dt * xi`` with ``Cov(w) = dt**2 * scale * W``.
 Measurements of *other* entities (position and velocity) carry Gaussian noise with
 covariance ``scale * M`` (the paper: ``M = W``). An agent's measurement of its own state
 carries covariance ``scale * S`` (default zero: odometry is taken as exact).
+
+``truncation`` (optional, in standard deviations) makes every draw a truncated Gaussian: each
+whitened component is redrawn until it lies within ``[-truncation, truncation]``, so process and
+measurement errors are bounded (the bounded-noise variant, under which a planner that respects
+the bound has no excuse for a collision). ``None`` is the untruncated Gaussian.
 """
 
 from __future__ import annotations
@@ -45,12 +50,14 @@ class NoiseSpec:
         measurement: M, 4x4 covariance of a measurement of another entity's [p, v] (m, m/s).
         self_measurement: S, 4x4 covariance of an agent's measurement of its own state.
         scale: s >= 0, multiplies all three (the paper's table uses s in {1/4, 1, 4}).
+        truncation: None, or c > 0: every standard-normal component is drawn within [-c, c].
     """
 
     process: np.ndarray = field(default_factory=lambda: PAPER_W.copy())
     measurement: np.ndarray = field(default_factory=lambda: PAPER_W.copy())
     self_measurement: np.ndarray = field(default_factory=lambda: np.zeros((4, 4)))
     scale: float = 1.0
+    truncation: float | None = None
 
     def __post_init__(self) -> None:
         for name in ("process", "measurement", "self_measurement"):
@@ -59,18 +66,41 @@ class NoiseSpec:
         if not np.isfinite(scale) or scale < 0:
             raise ValueError(f"NoiseSpec.scale must be a finite number >= 0, got {self.scale!r}")
         object.__setattr__(self, "scale", scale)
+        if self.truncation is not None:
+            c = self.truncation
+            number = isinstance(c, (int, float, np.floating)) and not isinstance(c, bool)
+            if not (number and np.isfinite(c) and c > 0):
+                raise ValueError(f"NoiseSpec.truncation must be None or a number > 0 (sigmas), got {c!r}")
+            object.__setattr__(self, "truncation", float(c))
 
     @classmethod
-    def paper(cls, scale: float = 1.0) -> NoiseSpec:
+    def paper(cls, scale: float = 1.0, truncation: float | None = None) -> NoiseSpec:
         """The paper's setting: W for the process and for measurements of others."""
-        return cls(scale=scale)
+        return cls(scale=scale, truncation=truncation)
 
     @classmethod
     def noiseless(cls) -> NoiseSpec:
         return cls(scale=0.0)
 
     def with_scale(self, scale: float) -> NoiseSpec:
-        return NoiseSpec(self.process, self.measurement, self.self_measurement, scale)
+        return NoiseSpec(self.process, self.measurement, self.self_measurement, scale, self.truncation)
+
+    def with_truncation(self, truncation: float | None) -> NoiseSpec:
+        return NoiseSpec(self.process, self.measurement, self.self_measurement, self.scale, truncation)
+
+    def standard_normal(self, rng: np.random.Generator, shape: tuple[int, ...]) -> np.ndarray:
+        """Standard-normal draws of ``shape``, truncated to ``[-truncation, truncation]`` if set.
+
+        Untruncated, this is exactly ``rng.standard_normal(shape)`` (the same stream).
+        """
+        z = rng.standard_normal(shape)
+        if self.truncation is None:
+            return z
+        outside = np.abs(z) > self.truncation
+        while outside.any():  # rejection: ~0.27% of draws at 3 sigma
+            z[outside] = rng.standard_normal(int(outside.sum()))
+            outside = np.abs(z) > self.truncation
+        return z
 
     def step_covariance(self, dt: float) -> np.ndarray:
         """Cov(w) = dt^2 * s * W of the per-step process disturbance, shape (4, 4)."""

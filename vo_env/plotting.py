@@ -9,6 +9,7 @@ writes one file to ``path`` (parent folders are created) and returns the path as
 * :func:`plot_pairwise_distances` - centre distance (or clearance) of every pair over time
   (Fig. 6); the series come from the pure helper :func:`pairwise_series`.
 * :func:`animate` - a GIF of the episode.
+* :func:`plot_closest_approach` - the scene at the moment of closest approach.
 * :func:`plot_lines` - a generic line / error-bar plot for result figures.
 
 Figures are :class:`matplotlib.figure.Figure` objects on an Agg canvas, never registered with
@@ -281,6 +282,48 @@ def pairwise_series(log: Log) -> PairwiseSeries:
             np.asarray(log["times"]), d, labels, is_obstacle, "distance", float(2 * all_r[0])
         )
     return PairwiseSeries(np.asarray(log["times"]), d - rsum[:, None], labels, is_obstacle, "clearance", 0.0)
+
+
+def plot_closest_approach(log: Log, path: PathLike, title: str | None = None) -> Path:
+    """The scene at the moment of closest approach: paths so far, every disc at that instant.
+
+    The closest pair (:func:`pairwise_series`) is outlined in red and joined by a line labelled
+    with its centre distance and clearance; goals are crosses, obstacles grey.
+    """
+    s = pairwise_series(log)
+    pos = np.asarray(log["positions"], float)
+    obs = np.asarray(log["obstacle_positions"], float)
+    radii, obs_r = np.asarray(log["radii"], float), np.asarray(log["obstacle_radii"], float)
+    n = pos.shape[1]
+    colors = agent_colors(n)
+    fig, ax = _figure()
+    _world_axes(ax, log)
+    if not s.values.size:
+        return _save(fig, path)
+    pair, k = s.argmin
+    a, b = s.labels[pair].split("-")
+    ia = int(a[1:])
+    pb = obs[k, int(b[1:])] if b[0] == "o" else pos[k, int(b[1:])]
+    rb = obs_r[int(b[1:])] if b[0] == "o" else radii[int(b[1:])]
+    for i in range(n):
+        ax.plot(pos[: k + 1, i, 0], pos[: k + 1, i, 1], "-", color=colors[i], lw=1.0, alpha=0.7)
+    for j in range(obs.shape[1]):
+        ax.plot(obs[: k + 1, j, 0], obs[: k + 1, j, 1], "-", color=_OBSTACLE_COLOR, lw=0.8)
+    _discs(ax, pos[k], radii, facecolors=colors, edgecolors="k", linewidths=0.4, alpha=0.6)
+    if obs.shape[1]:
+        _discs(ax, obs[k], obs_r, facecolors=_OBSTACLE_COLOR, alpha=0.6)
+    ax.scatter(log["goals"][:, 0], log["goals"][:, 1], marker="x", s=30, c=colors, zorder=3)
+    _discs(ax, np.vstack([pos[k, ia], pb]), np.array([radii[ia], rb]), facecolors="none",
+           edgecolors="r", linewidths=1.5)  # fmt: skip
+    d = float(np.hypot(*(pos[k, ia] - pb)))
+    ax.plot([pos[k, ia, 0], pb[0]], [pos[k, ia, 1], pb[1]], "r-", lw=1.0)
+    ax.annotate(f"{s.labels[pair]}: d = {d:.3f} m, clearance {d - radii[ia] - rb:+.3f} m\nt = "
+                f"{float(np.asarray(log['times'])[k]):.2f} s", xy=(0.02, 0.02), xycoords="axes fraction",
+                fontsize=8, color="r", va="bottom")  # fmt: skip
+    ax.grid(alpha=0.3)
+    if title:
+        ax.set_title(title, fontsize=9)
+    return _save(fig, path)
 
 
 def plot_pairwise_distances(log: Log, path: PathLike, title: str | None = None) -> Path:

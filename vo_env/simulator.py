@@ -58,7 +58,7 @@ class World:
         Noise is drawn for every agent every step (frozen or not) so that the random stream, and
         therefore every later draw, does not depend on which agents are done.
         """
-        w = rng.standard_normal((self.n, 4)) @ self._process_factor.T
+        w = self.noise.standard_normal(rng, (self.n, 4)) @ self._process_factor.T
         x_next = self.dynamics.step(self.x, u) + w
         if self.frozen.any():
             live = ~self.frozen

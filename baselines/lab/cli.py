@@ -27,6 +27,7 @@ COMMANDS: dict[str, tuple[str, str, str]] = {
     "compare": ("compare", "learned policies against the planners, with and without the shield", "all"),
     "reproduce": ("reproduce", "the paper's figures, Table II and more scenes (resumable)", "lab"),
     "benchmark": ("benchmark", "speed of the env, the planner and the shield, side by side", "lab"),
+    "stress": ("stress", "procedurally drawn scenes x policies x noise levels (resumable)", "lab"),
     "scenarios": ("scenarios", "list the built-in scenes and the shipped scenario files", ""),
 }
 

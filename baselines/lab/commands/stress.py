@@ -1,0 +1,274 @@
+"""The stress benchmark: N procedurally drawn scenes x policies x noise levels, resumable.
+
+Each episode ``e`` is a different scene of the ``stress`` family (:mod:`vo_env.stress`), drawn
+from seed ``SEED + e``; every policy sees the same scenes. Finished episodes are saved as they
+complete (``<out>/cells``), so an interrupted run resumes; the report is rebuilt from the cells.
+
+    vo-env stress --policies vo-mpc,det-mpc,orca,goal+shield --scenes 200 --seed 10000 --noise 1,4
+    vo-env stress --policies "orca[radius_margin=0.1]" --scenes 100 --seed 0      # options per policy
+    vo-env stress --truncation 3 --noise 4                                        # bounded noise
+    vo-env stress --quick                                                         # a smoke run
+
+Writes ``<out>/report.md`` (one table per noise level), ``<out>/summary.json`` and, for every
+episode with a collision (up to ``--failures`` per cell), ``<out>/failures/<name>.yaml`` (the
+scene as a scenario file: it replays the episode exactly), ``<name>.png`` (the moment of
+closest approach) and a line in ``<out>/failures/README.md`` with the replay command.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import re
+import shlex
+import sys
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from baselines.evaluation import EvalSpec, run_episode, wilson_interval
+from baselines.experiments import Cell, CellStore
+from baselines.registry import policy_names
+from vo_env import plotting
+from vo_env.files import atomic_write_json, atomic_write_text
+from vo_env.metrics import COLLISION_KINDS
+from vo_env.provenance import cpu_model
+from vo_env.scenario_file import write_scenario_file
+from vo_env.stress import STRESS_VERSION
+
+DEFAULT_POLICIES = "vo-mpc,det-mpc,orca,goal+shield"
+
+
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--policies", default=DEFAULT_POLICIES,
+                   help="comma-separated policy names, each optionally NAME[key=value,...] "
+                        f"(default {DEFAULT_POLICIES})")  # fmt: skip
+    p.add_argument("--scenes", type=int, default=200, help="scenes (episodes) per policy and noise level")
+    p.add_argument("--seed", type=int, default=10_000, help="episode e draws its scene from seed SEED+e")
+    p.add_argument("--noise", default="1", help="comma-separated noise scales s (default 1)")
+    p.add_argument("--truncation", type=float, help="bounded noise: truncate draws at this many sigmas")
+    p.add_argument("--difficulty", type=float, default=1.0, help="0 (easy) to 1 (the full distribution)")
+    p.add_argument("--n-agents", type=int, help="fix the number of agents of every scene")
+    p.add_argument("--movers", type=int, help="fix the number of movers of every scene")
+    p.add_argument("--workers", type=int, default=2, help="local worker processes")
+    p.add_argument("--failures", type=int, default=10, help="failing episodes written per cell (0: none)")
+    p.add_argument("--out", type=Path, default=Path("results/stress"))
+    p.add_argument("--quick", action="store_true", help="4 scenes of at most 8 agents, one worker")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    args = p.parse_args(argv)
+    if args.quick:
+        args.scenes, args.workers = min(args.scenes, 4), 1
+        args.n_agents = args.n_agents or None
+        args.difficulty = min(args.difficulty, 0.07)  # at most 8 agents
+    for name in ("scenes", "workers"):
+        if getattr(args, name) < 1:
+            p.error(f"--{name} must be >= 1, got {getattr(args, name)}")
+    if args.failures < 0:
+        p.error(f"--failures must be >= 0, got {args.failures}")
+    if not 0.0 <= args.difficulty <= 1.0:
+        p.error(f"--difficulty must be in [0, 1], got {args.difficulty}")
+    if args.truncation is not None and not args.truncation > 0:
+        p.error(f"--truncation must be > 0 (sigmas), got {args.truncation}")
+    try:
+        args.noise = [float(s) for s in args.noise.split(",")]
+    except ValueError:
+        p.error(f"--noise must be comma-separated numbers, got {args.noise!r}")
+    if min(args.noise) < 0:
+        p.error(f"--noise scales must be >= 0, got {args.noise}")
+    try:
+        args.policies = parse_policies(args.policies)
+    except ValueError as exc:
+        p.error(str(exc))
+    return args
+
+
+def parse_policies(text: str) -> list[tuple[str, dict[str, Any]]]:
+    """``"vo-mpc,orca[radius_margin=0.1]"`` -> ``[("vo-mpc", {}), ("orca", {"radius_margin": 0.1})]``."""
+    out = []
+    for item in re.findall(r"[^,\[]+(?:\[[^\]]*\])?", text):
+        item = item.strip()
+        m = re.fullmatch(r"([^\[\]]+?)(?:\[(.*)\])?", item)
+        if not item or m is None:
+            raise ValueError(f"bad policy entry {item!r} in --policies")
+        name, opts = m.group(1), {}
+        for pair in filter(None, (m.group(2) or "").split(",")):
+            key, sep, value = pair.partition("=")
+            if not sep or not key.strip():
+                raise ValueError(f"bad option {pair!r} of policy {name!r}: use key=value")
+            try:
+                opts[key.strip()] = json.loads(value)
+            except json.JSONDecodeError:
+                opts[key.strip()] = value
+        base = name.split(":", 1)[0] + (":PATH" if ":" in name else "")
+        if base not in policy_names():
+            raise ValueError(f"unknown policy {name!r}; known: {', '.join(policy_names())}")
+        out.append((name, opts))
+    if not out:
+        raise ValueError("--policies names no policy")
+    return out
+
+
+def env_options(args: argparse.Namespace, noise: float) -> dict[str, Any]:
+    opts: dict[str, Any] = {"scenario": "stress", "noise_scale": noise, "difficulty": args.difficulty}
+    for key in ("n_agents", "movers"):
+        if getattr(args, key) is not None:
+            opts[key] = getattr(args, key)
+    if args.truncation is not None:
+        opts["noise_truncation"] = args.truncation
+    return opts
+
+
+def make_cells(args: argparse.Namespace) -> list[Cell]:
+    label = f"stress{STRESS_VERSION}"
+    return [
+        Cell(EvalSpec(name, env_options(args, noise), opts), args.scenes, args.seed, label=label)
+        for noise in args.noise
+        for name, opts in args.policies
+    ]
+
+
+# ------------------------------------------------------------------------------ the figures
+def stress_summary(rows: list[dict]) -> dict[str, Any]:
+    """The stress table's figures of one cell's episode rows (rates with 95% Wilson intervals)."""
+    n = len(rows)
+    if n == 0:
+        return {"scenes": 0}
+    free = sum(bool(r["success"]) for r in rows)
+    agents = sum(r["n_agents"] for r in rows)
+    agents_free = agents - sum(r["agents_in_collision"] for r in rows)
+    goals = sum(bool(r["goal_reached"]) for r in rows)
+    extra = [r["max_time_to_goal"] - r["reference_duration"] for r in rows
+             if r.get("max_time_to_goal") is not None and "reference_duration" in r]  # fmt: skip
+    steps = max(sum(r.get("agent_steps", 0) for r in rows), 1)
+    clearance = [r["min_clearance"] for r in rows if r.get("min_clearance") is not None]
+    kinds = {k: sum(r.get("collisions_by_kind", {}).get(k, 0) for r in rows) for k in COLLISION_KINDS}
+    solve = [r["solve_ms_median"] for r in rows if r.get("solve_ms_median") is not None]
+    out = {
+        "scenes": n,
+        "collision_free": free / n,
+        "collision_free_ci95": list(wilson_interval(free, n)),
+        "agents_collision_free": agents_free / agents,
+        "agents_collision_free_ci95": list(wilson_interval(agents_free, agents)),
+        "goal_rate": goals / n,
+        "goal_ci95": list(wilson_interval(goals, n)),
+        "extra_time_to_goal_s": float(np.mean(extra)) if extra else None,
+        "min_clearance": min(clearance) if clearance else None,
+        "fallback_rate": sum(r.get("fallbacks", 0) for r in rows) / steps,
+        "softened_rate": sum(r.get("softened", 0) for r in rows) / steps,
+        "collisions_by_kind": kinds,
+        "ms_per_agent_step": float(np.median(solve)) if solve else None,
+        "failing_seeds": [r["seed"] for r in rows if not r["success"]],
+    }
+    if any("intervention_rate" in r for r in rows):
+        out["intervention_rate"] = sum(r.get("interventions", 0) for r in rows) / steps
+    return out
+
+
+def _rate(value: float, ci: list[float]) -> str:
+    return f"{value:.3f} ({ci[0]:.3f}-{ci[1]:.3f})"
+
+
+def report_table(summaries: list[tuple[Cell, dict]]) -> list[str]:
+    """Markdown lines: one table per noise level, one row per policy."""
+    lines: list[str] = []
+    for noise in sorted({c.spec.env_options["noise_scale"] for c, _ in summaries}):
+        lines += [
+            f"### Noise {noise:g} x W", "",
+            "| policy | scenes | collision-free (95% CI) | agents collision-free | all goals | extra time "
+            "to goal [s] | min clearance [m] | collisions a-a / a-mover / a-static / mover-parked "
+            "| fallback / softened rate | ms/agent-step |",
+            "|---|---|---|---|---|---|---|---|---|---|",
+        ]  # fmt: skip
+        for cell, s in summaries:
+            if cell.spec.env_options["noise_scale"] != noise or not s["scenes"]:
+                continue
+            name = cell.spec.policy + (f" {cell.spec.policy_options}" if cell.spec.policy_options else "")
+            kinds = " / ".join(str(s["collisions_by_kind"][k]) for k in COLLISION_KINDS)
+            extra = "-" if s["extra_time_to_goal_s"] is None else f"{s['extra_time_to_goal_s']:.2f}"
+            clear = "-" if s["min_clearance"] is None else f"{s['min_clearance']:+.3f}"
+            ms = "-" if s["ms_per_agent_step"] is None else f"{s['ms_per_agent_step']:.3f}"
+            lines.append(
+                f"| `{name}` | {s['scenes']} | {_rate(s['collision_free'], s['collision_free_ci95'])} "
+                f"| {_rate(s['agents_collision_free'], s['agents_collision_free_ci95'])} "
+                f"| {_rate(s['goal_rate'], s['goal_ci95'])} | {extra} | {clear} | {kinds} "
+                f"| {s['fallback_rate']:.4f} / {s['softened_rate']:.4f} | {ms} |"
+            )
+        lines.append("")
+    return lines
+
+
+# ------------------------------------------------------------------------------ failures
+def write_failures(cell: Cell, rows: list[dict], out: Path, limit: int) -> list[str]:
+    """Scene file, closest-approach picture and replay command of each failing episode."""
+    lines = []
+    for row in [r for r in rows if not r["success"]][:limit]:
+        seed = int(row["seed"])
+        stem = _slug(f"{cell.spec.policy}_noise{cell.spec.env_options['noise_scale']:g}_seed{seed}")
+        env = cell.spec.make_env(record=True)
+        replay = run_episode(env, cell.spec.make_policy(), seed)
+        scene = out / f"{stem}.yaml"
+        write_scenario_file(env.scenario, scene, f"stress seed {seed}: {cell.spec.policy} collided")
+        plotting.plot_closest_approach(env.episode_log.arrays(), out / f"{stem}.png",
+                                       f"{cell.spec.policy} on {env.scenario.name}, seed {seed}")  # fmt: skip
+        command = ["vo-env", "evaluate", "--policy", cell.spec.policy, "--scenario-file", str(scene),
+                   "--seed", str(seed), "--episodes", "1",
+                   "--noise-scale", f"{cell.spec.env_options['noise_scale']:g}"]  # fmt: skip
+        extra = "" if not cell.spec.policy_options else f" (policy options {cell.spec.policy_options})"
+        kinds = ", ".join(f"{k} {v}" for k, v in replay["collisions_by_kind"].items() if v)
+        lines.append(f"- `{stem}`: {row['n_agents']} agents, {kinds}, min clearance "
+                     f"{row['min_clearance']:+.3f} m{extra}. Replay: `{shlex.join(command)}` "
+                     f"([picture]({stem}.png))")  # fmt: skip
+    return lines
+
+
+def _slug(text: str) -> str:
+    return re.sub(r"[^A-Za-z0-9_.+-]+", "-", text)
+
+
+# ------------------------------------------------------------------------------ main
+def main(argv: list[str] | None = None) -> int:
+    args = parse_args(argv)
+    argv_text = sys.argv[1:] if argv is None else list(argv)
+    args.out.mkdir(parents=True, exist_ok=True)  # fails now, not after the run, if it cannot
+    store = CellStore(args.out / "cells", log=(lambda _msg: None) if args.quiet else print)
+    cells = make_cells(args)
+    store.run(cells, workers=args.workers, progress=not args.quiet, desc="stress scenes")
+    summaries = [(cell, stress_summary(store.rows(cell))) for cell in cells]
+    failure_lines: list[str] = []
+    if args.failures:
+        failures = args.out / "failures"
+        failures.mkdir(exist_ok=True)
+        for cell in cells:
+            failure_lines += write_failures(cell, store.rows(cell), failures, args.failures)
+        text = "# Failing stress episodes\n\n" + "\n".join(failure_lines) + "\n"
+        atomic_write_text(failures / "README.md", text)
+    date = datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
+    command = shlex.join(["vo-env", "stress", *argv_text])
+    bounded = f", noise truncated at {args.truncation:g} sigma" if args.truncation else ""
+    lines = [
+        "# Stress benchmark", "",
+        f"{date}, {cpu_model()}. Command: `{command}`.", "",
+        f"Scenes: seeds {args.seed}-{args.seed + args.scenes - 1} of the stress family (version "
+        f"{STRESS_VERSION}, difficulty {args.difficulty:g}{bounded}); every policy sees the same scenes. "
+        "Collision-free: no contact in the episode; agents collision-free: share of agents never in "
+        "contact; all goals: every agent home; extra time to goal: last arrival minus the reference's.", "",
+        *report_table(summaries),
+        f"Failing episodes: [failures/README.md](failures/README.md) ({len(failure_lines)} written).", "",
+    ]  # fmt: skip
+    atomic_write_text(args.out / "report.md", "\n".join(lines))
+    atomic_write_json(args.out / "summary.json", {
+        "date": date, "command": command,
+        "cells": [{"key": c.key, "policy": c.spec.policy, "policy_options": c.spec.policy_options,
+                   "env_options": c.spec.env_options, **s} for c, s in summaries],
+    })  # fmt: skip
+    if not args.quiet:
+        print("\n".join(report_table(summaries)))
+        print(f"wrote {args.out / 'report.md'}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
