@@ -333,6 +333,10 @@ class VOConstraintBuilder:
         position_delta: the risk level of the position inflation (default: ``delta``).
         passive_position_delta: the same toward neighbours that do not avoid (movers, finished
             agents; default: ``position_delta``).
+        passive_time_horizon: s, the truncation of the cones toward neighbours that do not avoid
+            (movers, static discs, finished agents; default: ``time_horizon``). A neighbour that
+            will not turn away is a collision course until the host alone clears it, so its cone
+            can be kept longer than a reciprocating agent's.
     """
 
     def __init__(
@@ -349,6 +353,7 @@ class VOConstraintBuilder:
         head_on_band: float = 0.0,
         position_delta: float | None = None,
         passive_position_delta: float | None = None,
+        passive_time_horizon: float | None = None,
     ) -> None:
         if mode not in MODES:
             raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
@@ -365,6 +370,10 @@ class VOConstraintBuilder:
         self.noise, self.dt = noise, float(dt)
         self.delta, self.mode, self.kappa_cov = float(delta), mode, kappa_cov
         self.time_horizon = float(time_horizon)
+        if passive_time_horizon is not None and not passive_time_horizon > 0:
+            raise ValueError(f"passive_time_horizon must be > 0 s or None, got {passive_time_horizon!r}")
+        self.passive_time_horizon = (self.time_horizon if passive_time_horizon is None
+                                     else float(passive_time_horizon))  # fmt: skip
         self.safety_margin = float(safety_margin)
         self.position_uncertainty = bool(position_uncertainty)
         self.responsibility = float(responsibility)
@@ -435,8 +444,11 @@ class VOConstraintBuilder:
         cone = collision_cone(p_ij, r)  # (A, K, N), shared by the side rule and the rows
         if self.mode == "one-sided":
             side = self._sides(hosts, nb, v_rel[:, :, 0], p_ij[:, :, 0], r[:, :, 0], _first_step(cone))
+            tau = self.time_horizon
+            if self.passive_time_horizon != self.time_horizon:
+                tau = np.where(nb.active, self.time_horizon, self.passive_time_horizon)[:, :, None]
             normal, offset = truncated_half_plane(p_ij, r, v_rel, np.broadcast_to(side[..., None], (A, K, N)),
-                                                  self.time_horizon, cone=cone)  # fmt: skip
+                                                  tau, cone=cone)  # fmt: skip
             normals, offsets = normal[..., None, :], offset[..., None]
         else:
             normals, offsets = np.stack([cone.n1, cone.n2], axis=-2), 0.0

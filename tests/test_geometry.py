@@ -580,6 +580,21 @@ def test_truncated_half_plane_reuses_a_precomputed_cone_bit_for_bit():
         truncated_half_plane(p, r, v, side, 1.0, cone=collision_cone(p[:, :, 0], r[:, :, 0]))
 
 
+@settings(max_examples=60)
+@given(p=vec, v=vec, r=radius, side=st.sampled_from([1, 2]),
+       taus=st.lists(st.one_of(st.floats(0.05, 20.0), st.just(np.inf)), min_size=1, max_size=5))  # fmt: skip
+def test_truncated_half_plane_with_one_horizon_per_pair_equals_scalar_calls(p, v, r, side, taus):
+    k = len(taus)
+    pp, vv = np.tile(p, (k, 1)), np.tile(v, (k, 1))
+    normal, offset = truncated_half_plane(pp, np.full(k, r), vv, np.full(k, side), np.array(taus))
+    for i, tau in enumerate(taus):
+        n_i, o_i = truncated_half_plane(p, r, v, side, tau)
+        np.testing.assert_allclose(normal[i], n_i, rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(offset[i], o_i, rtol=1e-12, atol=1e-12)
+    with pytest.raises(ValueError, match="tau must be > 0"):
+        truncated_half_plane(pp, np.full(k, r), vv, np.full(k, side), np.r_[np.zeros(1), taus[1:]])
+
+
 def test_kappa_matches_the_quadratic_form():
     rng = np.random.default_rng(4)
     n = rng.normal(size=(5, 7, 2))

@@ -215,3 +215,30 @@ def test_gather_neighbors_matches_a_plain_loop(seed, n, k_max, horizon, lookahea
                 got = nb.pos_cov[a, slot] if k == 0 else nb.vel_cov[a, slot, k - 1]
                 want = full[:2, :2] if k == 0 else full[2:, 2:]
                 np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-15)
+
+
+def test_passive_time_horizon_keeps_a_movers_cone_and_leaves_agents_rows_alone():
+    """A disc 1.5 m dead ahead of a host planned at 1 m/s: contact in (1.5 - 0.2) / 1 = 1.3 s.
+    Cones truncated at 0.5 s allow that velocity (the row holds); a 2 s passive horizon forbids
+    it when the disc does not avoid, and changes nothing when it is an agent that does."""
+    from baselines.vo_constraints import VOConstraintBuilder
+
+    host = np.zeros((1, 2, 4))
+    host[0, :, 2] = 1.0
+    margin = {}
+    for active in (True, False):
+        nb = neighbours([[1.5, 0.0]], [0.1])
+        nb = NeighborSet(ids=nb.ids, valid=nb.valid, mean=np.repeat(nb.mean, 2, axis=2),
+                         pos_cov=nb.pos_cov * 0, vel_cov=np.zeros((1, 1, 1, 2, 2)), radii=nb.radii,
+                         active=np.array([[active]]))  # fmt: skip
+        for pth in (None, 2.0):
+            builder = VOConstraintBuilder(NoiseSpec.noiseless(), 0.05, time_horizon=0.5,
+                                          passive_time_horizon=pth)  # fmt: skip
+            builder.reset(1, 1)
+            normals, rhs = builder.rows(np.array([0]), host, np.array([0.1]), nb)
+            margin[active, pth] = float(normals[0, 0, 0, 0] @ host[0, 1, 2:] - rhs[0, 0, 0, 0])  # >= 0 holds
+    assert margin[True, None] >= 0 and margin[False, None] >= 0
+    assert margin[True, 2.0] == margin[True, None]
+    assert margin[False, 2.0] < 0  # the planner must turn or slow for the disc that will not
+    with pytest.raises(ValueError, match="passive_time_horizon must be > 0"):
+        VOConstraintBuilder(NoiseSpec.noiseless(), 0.05, passive_time_horizon=0.0)

@@ -383,7 +383,7 @@ def truncated_half_plane(
     r: ArrayLike,
     v_ij: ArrayLike,
     side: ArrayLike,
-    tau: float = np.inf,
+    tau: ArrayLike = np.inf,
     cone: Cone | None = None,
 ) -> tuple[FloatArray, FloatArray]:
     """One-sided half-plane ``normal . v_ij >= offset`` excluding the VO truncated at ``tau``.
@@ -404,14 +404,16 @@ def truncated_half_plane(
         p_ij: (..., 2) relative position p_j - p_i, m. r: (...) combined radius, m.
         v_ij: (..., 2) the relative velocity the choice is made for (previous plan), m/s.
         side: (...) int in {1, 2}, the leg kept over the horizon (:func:`choose_side`).
-        tau: time horizon, s (> 0; ``inf`` for the untruncated cone).
+        tau: time horizon, s (> 0; ``inf`` for the untruncated cone); a scalar, or an array
+            that broadcasts to the shape of ``r`` (one horizon per pair).
         cone: ``collision_cone(p_ij, r)`` if the caller has it already (it is not recomputed;
             its shape must be the broadcast shape of ``p_ij`` and ``r``).
 
     Returns:
         ``(normal (..., 2) unit, offset (...) m/s)``.
     """
-    if not tau > 0:
+    tau_arr = np.asarray(tau, dtype=float)
+    if not np.all(tau_arr > 0):
         raise ValueError(f"tau must be > 0 (inf for the untruncated cone), got {tau!r}")
     if cone is None:
         cone = collision_cone(p_ij, r)
@@ -419,15 +421,21 @@ def truncated_half_plane(
         raise ValueError(f"cone has shape {cone.distance.shape}, expected that of p_ij and r")
     leg = side_normal(cone, side)
     offset = np.zeros(cone.distance.shape)
-    if not np.isfinite(tau):
+    finite = np.isfinite(tau_arr)
+    if not finite.any():
         return leg, offset
     p = _as_vec(p_ij, "p_ij")
     rr = np.broadcast_to(_as_radius(r), cone.distance.shape)
     v = _as_vec(v_ij, "v_ij")
-    w = v - p / tau
+    if tau_arr.ndim == 0:
+        tau = float(tau_arr)  # the common case: one horizon, plain float arithmetic
+    else:
+        tau = np.broadcast_to(np.where(finite, tau_arr, 1.0), cone.distance.shape)
+    tau_v = tau if tau_arr.ndim == 0 else tau[..., None]
+    w = v - p / tau_v
     wp = _dot(w, p)
     w2 = _dot(w, w)
-    on_cap = (wp < 0) & (wp * wp > rr * rr * w2) & ~cone.overlap
+    on_cap = (wp < 0) & (wp * wp > rr * rr * w2) & ~cone.overlap & finite
     wn = np.sqrt(w2)
     safe = wn > COINCIDENT_TOL
     cap_normal = w / np.where(safe, wn, 1.0)[..., None]
