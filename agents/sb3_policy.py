@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import functools
 import hashlib
+import io
 import os
 from pathlib import Path
 from typing import Any
@@ -68,19 +69,10 @@ def shipped_model_hashes(manifest: Path = SHIPPED_MANIFEST) -> dict[str, str]:
     return {digest.lower(): name.strip().lstrip("*") for digest, name in pairs}
 
 
-@functools.lru_cache(maxsize=64)
-def _sha256(path: str, mtime_ns: int, size: int) -> str:  # mtime and size: re-hash a changed file
-    digest = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for chunk in iter(lambda: fh.read(1 << 20), b""):
-            digest.update(chunk)
-    return digest.hexdigest()
-
-
 def file_sha256(path: str | Path) -> str:
-    """The SHA-256 digest of a file (hex), cached while the file is unchanged."""
-    st = Path(path).stat()
-    return _sha256(str(path), st.st_mtime_ns, st.st_size)
+    """The SHA-256 digest (hex) of a file's current bytes (never cached: a check that a cache
+    keyed on size and modification time would answer can be fooled by a same-size rewrite)."""
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
 
 
 def trust_model_file(path: str | Path) -> str:
@@ -97,12 +89,12 @@ def trust_all_models() -> None:
     os.environ[TRUST_ENV] = "1"
 
 
-def check_model_trust(path: str | Path) -> None:
-    """Return if the model file may be loaded (see the module docstring), else raise
-    :class:`UntrustedModelError` saying why and how to opt in."""
+def check_model_trust(path: str | Path, data: bytes | None = None) -> None:
+    """Return if the model file (or ``data``, the bytes read from it) may be loaded (see the
+    module docstring), else raise :class:`UntrustedModelError` saying why and how to opt in."""
     if os.environ.get(TRUST_ENV) == "1":
         return
-    digest = file_sha256(path)
+    digest = hashlib.sha256(data).hexdigest() if data is not None else file_sha256(path)
     if digest in shipped_model_hashes() or digest in os.environ.get(TRUSTED_HASHES_ENV, "").split(","):
         return
     raise UntrustedModelError(
@@ -130,15 +122,16 @@ def load_model(path: str | Path, device: str = "cpu", trust: bool = False) -> An
     path = Path(path)
     if not path.is_file():
         raise ValueError(f"no SB3 model file at {str(path)!r}")
+    raw = path.read_bytes()  # read once: what is checked is what is loaded
     if not trust:
-        check_model_trust(path)
-    data, _, _ = load_from_zip_file(path, device=device, load_data=True)
+        check_model_trust(path, raw)
+    data, _, _ = load_from_zip_file(io.BytesIO(raw), device=device, load_data=True)
     policy_class = (data or {}).get("policy_class")
     is_sac = isinstance(policy_class, type) and issubclass(policy_class, SACPolicy)
     with torch.random.fork_rng(devices=[]):
         if is_sac:  # no replay buffer is needed for prediction
-            return SAC.load(path, device=device, seed=None, buffer_size=1)
-        return PPO.load(path, device=device, seed=None)
+            return SAC.load(io.BytesIO(raw), device=device, seed=None, buffer_size=1)
+        return PPO.load(io.BytesIO(raw), device=device, seed=None)
 
 
 class SB3Policy(Policy):

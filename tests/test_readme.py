@@ -115,7 +115,7 @@ def test_recipe_evaluate_any_policy(readme, capsys):
     assert len(lines) == 3 and "collision-free 0.00" in lines[0] and "collision-free 1.00" in lines[1]
 
 
-def test_recipe_train_a_policy(readme):
+def test_recipe_train_a_policy(readme, monkeypatch):
     pytest.importorskip("stable_baselines3")
     ns = readme("recipe 3: train a policy")
     assert ns["model"].num_timesteps >= 512
@@ -123,10 +123,11 @@ def test_recipe_train_a_policy(readme):
     assert path.stat().st_size > 0
     # "usable as --policy ppo+shield:runs/ppo_demo.zip --trust-model": the registry loads it with its
     # adapter once trusted (it is not a shipped model)
-    from agents.sb3_policy import trust_model_file
+    from agents.sb3_policy import TRUSTED_HASHES_ENV, trust_model_file
     from baselines.evaluation import run_episode
     from baselines.registry import make_policy
 
+    monkeypatch.setenv(TRUSTED_HASHES_ENV, "")  # trusted for this test only
     trust_model_file(path)
     policy = make_policy(f"ppo+shield:{path}")
     assert policy.policy.obs_scale is not None and policy.policy.action_scale == 5.0

@@ -58,3 +58,11 @@ def test_aec_registry_env_passes_the_api_test():
 
 def test_unversioned_id_resolves_to_the_current_version():
     assert pettingzoo.spec("parallel", "vo_env/paper4").id == "vo_env/paper4-v0"
+
+
+def test_aec_registry_env_checks_each_action_when_it_is_given():
+    env = pettingzoo.make("aec", "vo_env/paper4-v0")
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match="action for 'agent_0' contains NaN"):
+        env.step(np.array([np.nan, 0.0]))
+    env.step(np.zeros(2))  # the bad action was not kept: the same agent acts again

@@ -95,6 +95,7 @@ def test_options_fix_parts_of_the_scene():
     ({"n_agents": 1}, "n_agents must be an integer >= 2"),
     ({"movers": True}, "movers must be an integer >= 0"),
     ({"speed": -1.0}, "speed must be a positive number"),
+    ({"radius": 1.5}, "leaves no braking room"),
     ({"n_agents": 2, "statics": 60, "max_tries": 5}, "no feasible scene in 5 draws"),
 ])  # fmt: skip
 def test_bad_or_impossible_options_are_named(options, message):
@@ -114,6 +115,9 @@ def test_env_names_every_agent_the_family_can_have_and_each_episode_its_own():
         sizes.add(len(env.agents))
         assert env.agents == env.possible_agents[: env.scenario.n_agents] and set(obs) == set(env.agents)
         assert env.state().shape == env.state_space.shape
+        state = env.state()  # each block padded on its own: goals always start at 4 * 64
+        np.testing.assert_array_equal(state[4 * 64 : 4 * 64 + 2 * env.scenario.n_agents],
+                                      env.scenario.goals.ravel().astype(np.float32))  # fmt: skip
     assert len(sizes) > 1
     env.reset(seed=0)
     outsider = env.possible_agents[env.scenario.n_agents]
@@ -140,8 +144,8 @@ def test_truncated_noise_stays_within_its_bound_and_untruncated_is_the_plain_str
     assert np.abs(z).max() <= 2.0 and z.std() > 0.7  # a truncated N(0, 1) at 2 sigma: std 0.77
     np.testing.assert_array_equal(NoiseSpec().standard_normal(np.random.default_rng(1), (50, 4)),
                                   np.random.default_rng(1).standard_normal((50, 4)))  # fmt: skip
-    with pytest.raises(ValueError, match="truncation must be None or a number > 0"):
-        NoiseSpec(truncation=0.0)
+    with pytest.raises(ValueError, match=r"truncation must be a finite number >= 0\.5"):
+        NoiseSpec(truncation=0.1)
 
 
 def test_env_with_bounded_noise_is_deterministic_and_bounded():
@@ -180,6 +184,19 @@ def test_collisions_are_counted_by_kind():
 
 
 # ------------------------------------------------------------------------------ the command
+@pytest.mark.parametrize("argv, message", [
+    (["--noise", "inf"], "--noise: must be a finite number"),
+    (["--seed", "-1"], "argument --seed: must be an integer >= 0"),
+    (["--n-agents", "1"], "argument --n-agents: must be an integer >= 2"),
+    (["--truncation", "0.01"], "argument --truncation: must be a finite number >= 0.5"),
+    (["--policies", "teleport"], "unknown policy 'teleport'"),
+])  # fmt: skip
+def test_bad_flags_are_usage_errors(argv, message, capsys):
+    with pytest.raises(SystemExit) as exc:
+        stress_cmd.parse_args(argv)
+    assert exc.value.code == 2 and message in capsys.readouterr().err
+
+
 def test_parse_policies_reads_options_and_refuses_unknown_names():
     assert stress_cmd.parse_policies("vo-mpc,orca[radius_margin=0.1,max_speed=2],ppo:m.zip") == [
         ("vo-mpc", {}), ("orca", {"radius_margin": 0.1, "max_speed": 2}), ("ppo:m.zip", {})]
@@ -202,11 +219,13 @@ def test_stress_command_writes_tables_and_replayable_failures(tmp_path, capsys):
     failing = by_policy["goal"]["failing_seeds"]
     assert failing, "the goal tracker collides on these scenes"
     seed = failing[0]
-    scene = out / "failures" / f"goal_noise1_seed{seed}.yaml"
-    assert scene.exists() and scene.with_suffix(".png").exists()
+    (scene,) = (out / "failures").glob(f"stress1_stress_goal_noise1_*_seed{seed}.yaml")
+    assert scene.with_suffix(".png").exists()
     replay = run_episode(vo_env.parallel_env(scenario_file=scene), make_policy("goal"), seed=seed)
     assert not replay["success"]
-    assert f"--seed {seed}" in (out / "failures" / "README.md").read_text()
+    listing = (out / "failures" / "README.md").read_text()
+    assert f"--scenario-file {scene} --seed {seed} --episodes 1 --noise-scale 1" in listing
+    assert "it differs" not in listing  # every replay reproduced its episode's collisions
     assert stress_cmd.main(argv) == 0  # a second run resumes: nothing to run, same report
     assert json.loads((out / "summary.json").read_text())["cells"][0]["scenes"] == 3
 

@@ -229,6 +229,14 @@ def test_shipped_models_are_listed_by_hash_and_trust_is_an_explicit_opt_in(tmp_p
     own.write_bytes(b"changed since")  # trust is by content
     with pytest.raises(sb3_policy.UntrustedModelError):
         sb3_policy.check_model_trust(own)
+    trusted = tmp_path / "trusted.zip"  # a same-size rewrite with the old mtime is re-hashed
+    trusted.write_bytes(b"aaaa")
+    sb3_policy.trust_model_file(trusted)
+    stat = trusted.stat()
+    trusted.write_bytes(b"bbbb")
+    os.utime(trusted, ns=(stat.st_atime_ns, stat.st_mtime_ns))
+    with pytest.raises(sb3_policy.UntrustedModelError):
+        sb3_policy.check_model_trust(trusted)
     monkeypatch.setenv(sb3_policy.TRUST_ENV, "1")
     sb3_policy.check_model_trust(own)
 

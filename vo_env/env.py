@@ -242,6 +242,7 @@ class VOParallelEnv(ParallelEnv):
             for a in self.possible_agents
         }
         m = max(self.scenario.n_obstacles, max_obstacles)
+        self._state_slots = (len(self.possible_agents), m)  # (agents, obstacles) state() holds
         self.state_space = gymnasium.spaces.Box(
             -np.inf, np.inf, (6 * len(self.possible_agents) + 4 * m,), np.float32
         )
@@ -521,16 +522,25 @@ class VOParallelEnv(ParallelEnv):
 
     # ------------------------------------------------------------------ extras
     def state(self) -> np.ndarray:
-        """True global state: agent states (n*4), goals (n*2), obstacle [p, v] (m*4); float32."""
+        """True global state: agent states (N*4), goals (N*2), obstacle [p, v] (M*4); float32.
+
+        N and M are the most agents and obstacles the scene family can have (the scene's own
+        counts, except for ``stress``); each block is zero-padded on its own, so an entry keeps
+        its meaning from episode to episode.
+        """
         if self.world is None:
             raise RuntimeError("call reset() before state()")
         w = self.world
-        obstacles = np.hstack([w.obstacle_pos, w.obstacle_vel]).ravel()
-        state = np.concatenate([w.x.ravel(), self.scenario.goals.ravel(), obstacles]).astype(np.float32)
-        size = self.state_space.shape[0]
-        if len(state) < size:  # a stress scene smaller than the family's largest
-            state = np.concatenate([state, np.zeros(size - len(state), np.float32)])
-        return state
+        n_slots, m_slots = self._state_slots
+
+        def block(values: np.ndarray, slots: int) -> np.ndarray:
+            out = np.zeros((slots, values.shape[1]), np.float32)
+            out[: len(values)] = values
+            return out.ravel()
+
+        obstacles = np.hstack([w.obstacle_pos, w.obstacle_vel])
+        blocks = [block(w.x, n_slots), block(self.scenario.goals, n_slots), block(obstacles, m_slots)]
+        return np.concatenate(blocks)
 
     def episode_summary(self) -> dict:
         """Metrics of the episode so far (``vo_env.metrics.EpisodeStats.summary``)."""

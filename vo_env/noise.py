@@ -22,6 +22,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from vo_env.validation import number
+
+#: Smallest truncation, in sigmas (a narrower bound would make rejection sampling crawl).
+MIN_TRUNCATION = 0.5
+
 #: The paper's covariance W = diag(0.01, 0.01, 0.05, 0.05) over [px, py, vx, vy].
 PAPER_W = np.diag([0.01, 0.01, 0.05, 0.05])
 
@@ -50,7 +55,7 @@ class NoiseSpec:
         measurement: M, 4x4 covariance of a measurement of another entity's [p, v] (m, m/s).
         self_measurement: S, 4x4 covariance of an agent's measurement of its own state.
         scale: s >= 0, multiplies all three (the paper's table uses s in {1/4, 1, 4}).
-        truncation: None, or c > 0: every standard-normal component is drawn within [-c, c].
+        truncation: None, or c >= 0.5: every standard-normal component is drawn within [-c, c].
     """
 
     process: np.ndarray = field(default_factory=lambda: PAPER_W.copy())
@@ -66,12 +71,9 @@ class NoiseSpec:
         if not np.isfinite(scale) or scale < 0:
             raise ValueError(f"NoiseSpec.scale must be a finite number >= 0, got {self.scale!r}")
         object.__setattr__(self, "scale", scale)
-        if self.truncation is not None:
-            c = self.truncation
-            number = isinstance(c, (int, float, np.floating)) and not isinstance(c, bool)
-            if not (number and np.isfinite(c) and c > 0):
-                raise ValueError(f"NoiseSpec.truncation must be None or a number > 0 (sigmas), got {c!r}")
-            object.__setattr__(self, "truncation", float(c))
+        if self.truncation is not None:  # >= 0.5 sigma: rejection keeps >= 38% of the draws
+            c = number("NoiseSpec.truncation", self.truncation, minimum=MIN_TRUNCATION, maximum=100.0)
+            object.__setattr__(self, "truncation", c)
 
     @classmethod
     def paper(cls, scale: float = 1.0, truncation: float | None = None) -> NoiseSpec:

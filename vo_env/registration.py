@@ -54,10 +54,10 @@ def make_parallel(scenario: str, max_cycles: int | None = None, **options: Any) 
 
 
 def make_aec(scenario: str, max_cycles: int | None = None, **options: Any):
-    """The AEC version of :func:`make_parallel` (PettingZoo's ``parallel_to_aec``)."""
-    from pettingzoo.utils.conversions import parallel_to_aec
+    """The AEC version of :func:`make_parallel`: :func:`vo_env.env` (actions checked per agent)."""
+    import vo_env
 
-    return parallel_to_aec(make_parallel(scenario, max_cycles, **options))
+    return vo_env.env(scenario, **_options(max_cycles, options))
 
 
 def register_envs() -> list[str]:

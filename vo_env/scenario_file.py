@@ -317,6 +317,14 @@ def _point(where: str, field: str, v: Any) -> list[float]:
 _PLAIN = (int, float)  # what a parser gives for a number (bool is neither: type(True) is bool)
 
 
+def _floats(values: list) -> np.ndarray:
+    """``values`` as floats; an int too large for a float becomes inf (then checked per entry)."""
+    try:
+        return np.array(values, dtype=float)
+    except OverflowError:
+        return np.full(np.shape(np.array(values, dtype=object)), np.inf)
+
+
 def _points(where: str, field: str, values: list) -> np.ndarray:
     """(n, 2) array of ``[x, y]`` entries; ``field.format(k)`` names entry k in an error.
 
@@ -324,7 +332,7 @@ def _points(where: str, field: str, values: list) -> np.ndarray:
     """
     if all(type(v) is list and len(v) == 2 and type(v[0]) in _PLAIN and type(v[1]) in _PLAIN
            for v in values):  # fmt: skip
-        arr = np.array(values, dtype=float).reshape(-1, 2)
+        arr = _floats(values).reshape(-1, 2)
         if np.isfinite(arr).all() and (not arr.size or np.abs(arr).max() <= check.MAX_MAGNITUDE):
             return arr
     checked = [_point(where, field.format(k), v) for k, v in enumerate(values)]
@@ -334,7 +342,7 @@ def _points(where: str, field: str, values: list) -> np.ndarray:
 def _radii(where: str, field: str, values: list) -> np.ndarray:
     """(n,) array of radii > 0 (m), checked as :func:`_points` checks points."""
     if all(type(v) in _PLAIN for v in values):
-        arr = np.array(values, dtype=float)
+        arr = _floats(values)
         if np.isfinite(arr).all() and (not arr.size or (arr.min() > 0 and arr.max() <= check.MAX_MAGNITUDE)):
             return arr
     checked = [_check(where, check.positive, field.format(k), v, unit="m") for k, v in enumerate(values)]

@@ -15,8 +15,9 @@ Distribution at difficulty ``d`` (option ``difficulty``, 0 to 1, default 1: the 
     reference speed  0.5 to ``0.8 + 2.2 d`` m/s (3 m/s at d = 1), capped by rule 3
     movers           0 to ``8 d``: radius 0.1-0.35 m, speed 0.3 to ``0.5 + d`` m/s,
                      each crossing the scene, head-on along an agent's path, ahead of an
-                     agent in its direction and slower, or in a group of 2-4 that converge
-                     on one point at the same time
+                     agent in its direction and slower, or in a group of 2-4 aimed to
+                     converge on one point at the same time (rules 4 and 5 may slow or
+                     drop members one by one, so a group can arrive staggered or smaller)
     static discs     0 to ``4 d``, radius 0.2-0.5 m, between the starts and the goals
     ===============  ================================================================
 
@@ -35,6 +36,9 @@ Feasibility rule (a drawn scene that breaks it is redrawn from the same generato
     5. No mover comes within ``r_i + r_m + 0.3`` m of a start during the first 2 s, nor of a
        goal from 1 s before the reference arrives there to the step limit (agents that have
        arrived hold their position and cannot dodge).
+
+Rules 3 and 4 assume the env's default sensing radius and input bound; an env made with a
+smaller ``sensing_radius`` or ``accel_limit`` (or a shorter ``max_steps``) voids them.
 
 Every agent's reference runs from start to goal in ``T = max_i |g_i - s_i| / v``; the step limit
 is ``(1.5 T + 4 s) / dt``.
@@ -137,6 +141,9 @@ def stress(
         number = isinstance(value, (int, float)) and not isinstance(value, bool)
         if value is not None and not (number and math.isfinite(value) and value > 0):
             raise ValueError(f"stress: {name} must be a positive number, got {value!r}")
+    if radius is not None and SENSING_RADIUS - 2 * radius - 0.3 <= 0:
+        raise ValueError(f"stress: radius {radius} m leaves no braking room within the {SENSING_RADIUS} m "
+                         "sensing radius (rule 3); use a radius below 1.35 m")  # fmt: skip
     max_tries = _count("max_tries", max_tries, 1)
     reasons: dict[str, int] = {}
     design: tuple = ()

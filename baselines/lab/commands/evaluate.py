@@ -50,6 +50,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--episodes", type=check.cli_int(1, MAX_EPISODES), default=10)
     p.add_argument("--noise-scale", type=check.cli_float(0.0, check.MAX_NOISE_SCALE), default=1.0,
                    help="s in s*W (default 1)")  # fmt: skip
+    p.add_argument("--noise-truncation", type=check.cli_float(0.5, 100.0),
+                   help="bounded noise: truncate every draw at this many sigmas (default: none)")  # fmt: skip
     p.add_argument("--seed", type=check.cli_int(0), default=0, help="base seed; episode e uses seed+e")
     p.add_argument("--max-steps", type=check.cli_int(1, check.MAX_STEPS),
                    help="override the scenario's step limit")  # fmt: skip
@@ -104,6 +106,8 @@ def build_spec(args: argparse.Namespace) -> EvalSpec:
         env_options["n_agents"] = args.n_agents
     if args.max_steps is not None:
         env_options["max_steps"] = args.max_steps
+    if args.noise_truncation is not None:
+        env_options["noise_truncation"] = args.noise_truncation
     policy_options: dict = {}
     for key, name in (("delta", "delta"), ("horizon", "horizon"), ("mode", "mode")):
         value = getattr(args, key)

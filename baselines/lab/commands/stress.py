@@ -28,12 +28,16 @@ from typing import Any
 
 import numpy as np
 
+import vo_env
+from agents.sb3_policy import TRUST_FLAG_HELP, trust_all_models
 from baselines.evaluation import EvalSpec, run_episode, wilson_interval
 from baselines.experiments import Cell, CellStore
 from baselines.registry import policy_names
 from vo_env import plotting
+from vo_env import validation as check
 from vo_env.files import atomic_write_json, atomic_write_text
 from vo_env.metrics import COLLISION_KINDS
+from vo_env.noise import MIN_TRUNCATION
 from vo_env.provenance import cpu_model
 from vo_env.scenario_file import write_scenario_file
 from vo_env.stress import STRESS_VERSION
@@ -46,42 +50,38 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--policies", default=DEFAULT_POLICIES,
                    help="comma-separated policy names, each optionally NAME[key=value,...] "
                         f"(default {DEFAULT_POLICIES})")  # fmt: skip
-    p.add_argument("--scenes", type=int, default=200, help="scenes (episodes) per policy and noise level")
-    p.add_argument("--seed", type=int, default=10_000, help="episode e draws its scene from seed SEED+e")
+    p.add_argument("--scenes", type=check.cli_int(1, 10_000_000), default=200,
+                   help="scenes (episodes) per policy and noise level")  # fmt: skip
+    p.add_argument("--seed", type=check.cli_int(0), default=10_000,
+                   help="episode e draws its scene from seed SEED+e")  # fmt: skip
     p.add_argument("--noise", default="1", help="comma-separated noise scales s (default 1)")
-    p.add_argument("--truncation", type=float, help="bounded noise: truncate draws at this many sigmas")
-    p.add_argument("--difficulty", type=float, default=1.0, help="0 (easy) to 1 (the full distribution)")
-    p.add_argument("--n-agents", type=int, help="fix the number of agents of every scene")
-    p.add_argument("--movers", type=int, help="fix the number of movers of every scene")
-    p.add_argument("--workers", type=int, default=2, help="local worker processes")
-    p.add_argument("--failures", type=int, default=10, help="failing episodes written per cell (0: none)")
+    p.add_argument("--truncation", type=check.cli_float(MIN_TRUNCATION, 100.0),
+                   help="bounded noise: truncate every draw at this many sigmas")  # fmt: skip
+    p.add_argument("--difficulty", type=check.cli_float(0.0, 1.0), default=1.0,
+                   help="0 (easy) to 1 (the full distribution)")  # fmt: skip
+    p.add_argument("--n-agents", type=check.cli_int(2, 10_000), help="fix the number of agents per scene")
+    p.add_argument("--movers", type=check.cli_int(0, 1000), help="fix the number of movers of every scene")
+    p.add_argument("--workers", type=check.cli_int(1, 1024), default=2, help="local worker processes")
+    p.add_argument("--failures", type=check.cli_int(0), default=10,
+                   help="failing episodes written per cell")  # fmt: skip
     p.add_argument("--out", type=Path, default=Path("results/stress"))
+    p.add_argument("--trust-model", action="store_true", help=TRUST_FLAG_HELP)
     p.add_argument("--quick", action="store_true", help="4 scenes of at most 8 agents, one worker")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     args = p.parse_args(argv)
     if args.quick:
         args.scenes, args.workers = min(args.scenes, 4), 1
-        args.n_agents = args.n_agents or None
         args.difficulty = min(args.difficulty, 0.07)  # at most 8 agents
-    for name in ("scenes", "workers"):
-        if getattr(args, name) < 1:
-            p.error(f"--{name} must be >= 1, got {getattr(args, name)}")
-    if args.failures < 0:
-        p.error(f"--failures must be >= 0, got {args.failures}")
-    if not 0.0 <= args.difficulty <= 1.0:
-        p.error(f"--difficulty must be in [0, 1], got {args.difficulty}")
-    if args.truncation is not None and not args.truncation > 0:
-        p.error(f"--truncation must be > 0 (sigmas), got {args.truncation}")
+        args.n_agents = None if args.n_agents is None else min(args.n_agents, 8)
+    noise_scale = check.cli_float(0.0, check.MAX_NOISE_SCALE)
     try:
-        args.noise = [float(s) for s in args.noise.split(",")]
-    except ValueError:
-        p.error(f"--noise must be comma-separated numbers, got {args.noise!r}")
-    if min(args.noise) < 0:
-        p.error(f"--noise scales must be >= 0, got {args.noise}")
-    try:
+        args.noise = [noise_scale(text) for text in args.noise.split(",")]
         args.policies = parse_policies(args.policies)
-    except ValueError as exc:
-        p.error(str(exc))
+        check.output_dir("--out", args.out)  # before any episode runs
+    except (ValueError, argparse.ArgumentTypeError) as exc:
+        p.error(f"--noise: {exc}" if isinstance(exc, argparse.ArgumentTypeError) else str(exc))
+    if args.trust_model:
+        trust_all_models()
     return args
 
 
@@ -98,10 +98,7 @@ def parse_policies(text: str) -> list[tuple[str, dict[str, Any]]]:
             key, sep, value = pair.partition("=")
             if not sep or not key.strip():
                 raise ValueError(f"bad option {pair!r} of policy {name!r}: use key=value")
-            try:
-                opts[key.strip()] = json.loads(value)
-            except json.JSONDecodeError:
-                opts[key.strip()] = value
+            opts[key.strip()] = option_value(value)
         base = name.split(":", 1)[0] + (":PATH" if ":" in name else "")
         if base not in policy_names():
             raise ValueError(f"unknown policy {name!r}; known: {', '.join(policy_names())}")
@@ -109,6 +106,14 @@ def parse_policies(text: str) -> list[tuple[str, dict[str, Any]]]:
     if not out:
         raise ValueError("--policies names no policy")
     return out
+
+
+def option_value(text: str) -> Any:
+    """A KEY=VALUE option's value: JSON if it parses (``0.1``, ``true``, ``[1, 2]``), else the text."""
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError:
+        return text
 
 
 def env_options(args: argparse.Namespace, noise: float) -> dict[str, Any]:
@@ -202,24 +207,40 @@ def report_table(summaries: list[tuple[Cell, dict]]) -> list[str]:
 
 # ------------------------------------------------------------------------------ failures
 def write_failures(cell: Cell, rows: list[dict], out: Path, limit: int) -> list[str]:
-    """Scene file, closest-approach picture and replay command of each failing episode."""
+    """Scene file, closest-approach picture and replay command of each failing episode.
+
+    Each episode is replayed from the written scene file (which must reproduce the saved row's
+    collisions; a line says so if it does not), so the command given is checked to work.
+    """
     lines = []
+    env_opts = cell.spec.env_options
     for row in [r for r in rows if not r["success"]][:limit]:
         seed = int(row["seed"])
-        stem = _slug(f"{cell.spec.policy}_noise{cell.spec.env_options['noise_scale']:g}_seed{seed}")
-        env = cell.spec.make_env(record=True)
-        replay = run_episode(env, cell.spec.make_policy(), seed)
+        stem = _slug(f"{cell.key}_seed{seed}")
+        env = cell.spec.make_env()
+        env.reset(seed=seed)
         scene = out / f"{stem}.yaml"
         write_scenario_file(env.scenario, scene, f"stress seed {seed}: {cell.spec.policy} collided")
-        plotting.plot_closest_approach(env.episode_log.arrays(), out / f"{stem}.png",
+        replay_env = vo_env.parallel_env(scenario_file=scene, noise_scale=env_opts["noise_scale"],
+                                         noise_truncation=env_opts.get("noise_truncation"),
+                                         record=True)  # fmt: skip
+        replay = run_episode(replay_env, cell.spec.make_policy(), seed)
+        plotting.plot_closest_approach(replay_env.episode_log.arrays(), out / f"{stem}.png",
                                        f"{cell.spec.policy} on {env.scenario.name}, seed {seed}")  # fmt: skip
         command = ["vo-env", "evaluate", "--policy", cell.spec.policy, "--scenario-file", str(scene),
                    "--seed", str(seed), "--episodes", "1",
-                   "--noise-scale", f"{cell.spec.env_options['noise_scale']:g}"]  # fmt: skip
-        extra = "" if not cell.spec.policy_options else f" (policy options {cell.spec.policy_options})"
-        kinds = ", ".join(f"{k} {v}" for k, v in replay["collisions_by_kind"].items() if v)
+                   "--noise-scale", f"{env_opts['noise_scale']:g}"]  # fmt: skip
+        if env_opts.get("noise_truncation") is not None:
+            command += ["--noise-truncation", f"{env_opts['noise_truncation']:g}"]
+        for key, value in cell.spec.policy_options.items():
+            command += ["--policy-option", f"{key}={json.dumps(value)}"]
+        if cell.spec.policy.startswith("ppo"):
+            command.append("--trust-model")
+        kinds = ", ".join(f"{k} {v}" for k, v in row["collisions_by_kind"].items() if v)
+        same = replay["collisions_by_kind"] == row["collisions_by_kind"]
+        note = "" if same else f" (the replay gave {replay['collisions_by_kind']}: it differs)"
         lines.append(f"- `{stem}`: {row['n_agents']} agents, {kinds}, min clearance "
-                     f"{row['min_clearance']:+.3f} m{extra}. Replay: `{shlex.join(command)}` "
+                     f"{row['min_clearance']:+.3f} m{note}. Replay: `{shlex.join(command)}` "
                      f"([picture]({stem}.png))")  # fmt: skip
     return lines
 
@@ -232,7 +253,7 @@ def _slug(text: str) -> str:
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
     argv_text = sys.argv[1:] if argv is None else list(argv)
-    args.out.mkdir(parents=True, exist_ok=True)  # fails now, not after the run, if it cannot
+    args.out.mkdir(parents=True, exist_ok=True)
     store = CellStore(args.out / "cells", log=(lambda _msg: None) if args.quiet else print)
     cells = make_cells(args)
     store.run(cells, workers=args.workers, progress=not args.quiet, desc="stress scenes")
