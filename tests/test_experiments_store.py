@@ -185,3 +185,18 @@ def test_committed_paper_cells_are_the_reports_cells():
     assert have - used == set(), "cells no report uses (superseded settings?): delete them"
     assert all((cells / f"{key}.jsonl.gz").is_file() for key in used)
     assert not [p for p in (ROOT / "results").rglob("*") if p.is_file() and p.stat().st_mode & 0o111]
+
+
+def test_rows_with_non_finite_values_are_written_as_null_and_read_back_as_good(tmp_path):
+    """What the writer writes, the reader accepts: a NaN or infinite metric becomes null, so the
+    row is neither quarantined nor rerun on every resume."""
+    from baselines.experiments import read_rows
+
+    path = tmp_path / "cell.jsonl"
+    append_jsonl(path, _row(0, max_slack=float("nan"), solve_ms_p90=float("inf"),
+                            path_length=[1.0, float("nan")]))  # fmt: skip
+    assert "NaN" not in path.read_text() and "Infinity" not in path.read_text()
+    good, bad = read_rows(path)
+    assert bad == [] and len(good) == 1
+    row = good[0][1]
+    assert row["max_slack"] is None and row["solve_ms_p90"] is None and row["path_length"] == [1.0, None]

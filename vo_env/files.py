@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 import os
 import tempfile
 from pathlib import Path
@@ -66,11 +67,27 @@ def atomic_write_json(path: str | Path, data: Any) -> Path:
     return atomic_write_text(path, json.dumps(data, indent=2, default=_default, allow_nan=False) + "\n")
 
 
+def _null_if_not_finite(obj):
+    """``obj`` with every NaN or infinite float replaced by None (strict JSON)."""
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    if isinstance(obj, dict):
+        return {k: _null_if_not_finite(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_null_if_not_finite(v) for v in obj]
+    return obj
+
+
 def append_jsonl(path: str | Path, row: dict) -> None:
-    """Append one JSON line and flush it to disk (for resumable runs: one line per episode)."""
+    """Append one JSON line and flush it to disk (for resumable runs: one line per episode).
+
+    NaN and infinite floats are written as ``null`` (strict JSON, which the results reader
+    accepts: a value that could not be measured, never a number that would skew a column).
+    """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    line = json.dumps(row, default=_default) + "\n"
+    plain = json.loads(json.dumps(row, default=_default))  # NumPy scalars and arrays as JSON
+    line = json.dumps(_null_if_not_finite(plain), allow_nan=False) + "\n"
     with open(path, "a", encoding="utf-8") as f:
         f.write(line)
         f.flush()
