@@ -44,7 +44,7 @@ def test_every_scene_meets_the_documented_rule(seed, difficulty):
     speed = np.linalg.norm(sc.goals - sc.starts, axis=1).max() / sc.reference_duration
     assert speed <= ranges.max_speed + 1e-9
     assert speed**2 / (2 * 0.45 * 5.0) <= 3.0 - 2 * r.max() - 0.3 + 1e-9  # rule 3
-    moving = np.any(sc.obstacle_velocities != 0, axis=1)
+    moving = ~sc.static_obstacles
     assert moving.sum() <= ranges.max_movers and (~moving).sum() <= ranges.max_statics
     for k in np.flatnonzero(~moving):  # rule 2
         c, rs = sc.obstacle_starts[k], sc.obstacle_radii[k]

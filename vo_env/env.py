@@ -282,9 +282,8 @@ class VOParallelEnv(ParallelEnv):
         self._ref_block = None
         self._live = np.ones(sc.n_agents, dtype=bool)
         self._reached = np.zeros(sc.n_agents, dtype=bool)
-        static = ~np.any(sc.obstacle_velocities != 0.0, axis=1)
         self.stats = EpisodeStats(
-            sc.n_agents, self.world.radii, self.dt, sc.goal_tolerance, static_obstacles=static
+            sc.n_agents, self.world.radii, self.dt, sc.goal_tolerance, static_obstacles=sc.static_obstacles
         )
         self._goal_dist = _row_norm(self.world.x[:, :2] - sc.goals)
         collided, clearance = self.stats.update(self._positions(), sc.goals, goal_distance=self._goal_dist)

@@ -40,6 +40,7 @@ from vo_env.scenarios import (
     Scenario,
     first_contact,
     first_overlap,
+    static_obstacle_mask,
 )
 
 TOP_KEYS = {"name", "description", "dt", "reference_duration", "max_steps", "goal_tolerance",
@@ -286,7 +287,7 @@ def scenario_from_dict(data: Any, where: str = "<scenario>", default_name: str =
     overlap = first_overlap(g, radii_a)
     if overlap is not None:
         raise fail(f"agents[{overlap[1]}].goal", f"overlaps the goal of agents[{overlap[0]}]")
-    static = np.flatnonzero(~np.any(ovel_a != 0.0, axis=1))
+    static = np.flatnonzero(static_obstacle_mask(ovel_a))
     blocked = first_contact(g, radii_a, ostarts_a[static], orad_a[static])
     if blocked is not None:
         i, k = blocked[0], int(static[blocked[1]])

@@ -147,7 +147,7 @@ class Scenario:
         overlap = first_overlap(goals, radii)
         if overlap is not None:
             raise ValueError(f"scenario {self.name!r}: goals of agents {overlap[0]} and {overlap[1]} overlap")
-        static = ~np.any(ovel != 0.0, axis=1)
+        static = static_obstacle_mask(ovel)
         blocked = first_contact(goals, radii, ostarts[static], orad[static])
         if blocked is not None:
             k = int(np.flatnonzero(static)[blocked[1]])
@@ -162,6 +162,11 @@ class Scenario:
     @property
     def n_obstacles(self) -> int:
         return len(self.obstacle_starts)
+
+    @property
+    def static_obstacles(self) -> np.ndarray:
+        """(m,) bool: the obstacles that never move (zero velocity)."""
+        return static_obstacle_mask(self.obstacle_velocities)
 
     def reference_velocity(self) -> np.ndarray:
         """(n, 2) constant reference velocity while the reference moves, m/s."""
@@ -186,6 +191,11 @@ class Scenario:
 
 #: Discs handled per KD-tree ball query in :func:`first_overlap` (bounds its memory).
 _QUERY_CHUNK = 4096
+
+
+def static_obstacle_mask(velocities: np.ndarray) -> np.ndarray:
+    """(m,) bool: which of the obstacles with (m, 2) ``velocities`` (m/s) are static (zero)."""
+    return ~np.any(np.asarray(velocities) != 0.0, axis=1)
 
 
 def first_overlap(positions: np.ndarray, radii: np.ndarray) -> tuple[int, int] | None:
