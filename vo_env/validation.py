@@ -19,6 +19,7 @@ at most :data:`MAX_NOISE_SCALE`; a scenario has at most :data:`MAX_AGENTS` agent
 from __future__ import annotations
 
 import argparse
+import json
 import math
 import os
 import tempfile
@@ -46,7 +47,8 @@ MAX_HORIZON = 10_000
 
 __all__ = [
     "MAX_AGENTS", "MAX_HORIZON", "MAX_MAGNITUDE", "MAX_NEIGHBORS", "MAX_NOISE_SCALE", "MAX_STEPS",
-    "MAX_WEIGHT", "choice", "cli_float", "cli_int", "flag", "integer", "is_number", "number", "output_dir",
+    "MAX_WEIGHT", "choice", "cli_float", "cli_int", "flag", "integer", "is_number", "number", "option_value",
+    "output_dir",
     "output_file", "positive", "real_array",
 ]  # fmt: skip
 
@@ -176,6 +178,15 @@ def real_array(name: str, value: Any, shape: tuple[int, ...]) -> np.ndarray:
 
 
 # ------------------------------------------------------------------------------ the CLI
+def option_value(text: str) -> Any:
+    """The value of a ``KEY=VALUE`` command-line option: JSON if it parses (``0.1``, ``true``,
+    ``[1, 2]``), else the text itself (``one-sided``)."""
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError:
+        return text
+
+
 def cli_int(minimum: int | None = None, maximum: int | None = None) -> Callable[[str], int]:
     """An argparse ``type``: an integer flag value in ``[minimum, maximum]``."""
 

@@ -20,7 +20,6 @@ Every bad flag value is an ``error:`` line and exit status 2 before anything run
 from __future__ import annotations
 
 import argparse
-import json
 import platform
 import sys
 import time
@@ -78,10 +77,7 @@ def parse_args(argv=None) -> argparse.Namespace:
         key, sep, value = item.partition("=")
         if not sep or not key:
             p.error(f"--policy-option expects KEY=VALUE, got {item!r}")
-        try:
-            args.policy_options[key] = json.loads(value)
-        except json.JSONDecodeError:
-            args.policy_options[key] = value
+        args.policy_options[key] = check.option_value(value)
     try:  # before any episode runs: where the results go, and where the cluster is
         if args.json is not None:
             check.output_file("--json", args.json)

@@ -216,10 +216,7 @@ def parse_args(argv=None) -> Config:
         policy, colon, key = head.partition(":")
         if not (sep and colon and policy and key):
             p.error(f"--policy-option expects POLICY:KEY=VALUE, got {item!r}")
-        try:
-            options.setdefault(policy, {})[key] = json.loads(value)
-        except json.JSONDecodeError:
-            options.setdefault(policy, {})[key] = value
+        options.setdefault(policy, {})[key] = check.option_value(value)
     cfg = Config(
         out=a.out,
         parts=tuple(x for x in PARTS if x in a.only),

@@ -98,7 +98,7 @@ def parse_policies(text: str) -> list[tuple[str, dict[str, Any]]]:
             key, sep, value = pair.partition("=")
             if not sep or not key.strip():
                 raise ValueError(f"bad option {pair!r} of policy {name!r}: use key=value")
-            opts[key.strip()] = option_value(value)
+            opts[key.strip()] = check.option_value(value)
         base = name.split(":", 1)[0] + (":PATH" if ":" in name else "")
         if base not in policy_names():
             raise ValueError(f"unknown policy {name!r}; known: {', '.join(policy_names())}")
@@ -106,14 +106,6 @@ def parse_policies(text: str) -> list[tuple[str, dict[str, Any]]]:
     if not out:
         raise ValueError("--policies names no policy")
     return out
-
-
-def option_value(text: str) -> Any:
-    """A KEY=VALUE option's value: JSON if it parses (``0.1``, ``true``, ``[1, 2]``), else the text."""
-    try:
-        return json.loads(text)
-    except json.JSONDecodeError:
-        return text
 
 
 def env_options(args: argparse.Namespace, noise: float) -> dict[str, Any]:
