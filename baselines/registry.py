@@ -8,7 +8,10 @@ vo-mpc              chance-constrained VO-MPC, default (one-sided) constraint mo
 vo-mpc-paper        the paper's Problem 2 as published (both half-planes, literal kappa)
 det-mpc             deterministic MPC with position-level separating hyperplanes
 orca                ORCA (pyrvo / RVO2)
-goal+shield         the goal tracker behind the VO safety shield
+random              uniform accelerations in the action box, seeded (attacks a shield)
+charge              full acceleration toward the nearest measured neighbour (attacks a shield)
+NAME+shield         any policy above behind the VO safety shield (e.g. ``goal+shield``,
+                    ``charge+shield``); options go to the shield
 ppo:PATH            a saved Stable-Baselines3 model (a pickle: see below)
 ppo+shield:PATH     the same behind the shield
 ==================  =======================================================================
@@ -88,18 +91,41 @@ def _ppo(path: str, shield: bool, **kw) -> Policy:
     return _shielded(policy, **kw) if shield else policy
 
 
+def _random(**kw):
+    from baselines.attack import RandomPolicy
+
+    return RandomPolicy(**kw)
+
+
+def _charge(**kw):
+    from baselines.attack import ChargePolicy
+
+    return ChargePolicy(**kw)
+
+
+#: The base policies; each is also available as ``NAME+shield``.
 POLICIES: dict[str, Callable[..., Policy]] = {
     "goal": lambda **kw: GoalTracking(**kw),
     "vo-mpc": _vo_mpc,
     "vo-mpc-paper": _vo_mpc_paper,
     "det-mpc": _det_mpc,
     "orca": _orca,
-    "goal+shield": lambda **kw: _shielded(GoalTracking(), **kw),
+    "random": _random,
+    "charge": _charge,
 }
+SHIELD_SUFFIX = "+shield"
 
 
 def policy_names() -> list[str]:
-    return [*POLICIES, "ppo:PATH", "ppo+shield:PATH"]
+    """Every name :func:`make_policy` takes (``PATH`` stands for a model file)."""
+    return [*POLICIES, *(f"{name}{SHIELD_SUFFIX}" for name in POLICIES), "ppo:PATH", "ppo+shield:PATH"]
+
+
+def is_policy_name(name: str) -> bool:
+    """True if :func:`make_policy` knows ``name`` (any path after ``ppo:`` / ``ppo+shield:``)."""
+    if name.startswith(("ppo:", "ppo+shield:")):
+        return len(name.split(":", 1)[1]) > 0
+    return name.removesuffix(SHIELD_SUFFIX) in POLICIES
 
 
 def make_policy(name: str, **options: Any) -> Policy:
@@ -108,13 +134,15 @@ def make_policy(name: str, **options: Any) -> Policy:
     Raises ValueError for an unknown name, an option the policy does not take or a bad value
     (the message names the policy), a policy whose package is missing, and an untrusted model.
     """
-    if not name.startswith(("ppo:", "ppo+shield:")) and name not in POLICIES:
+    if not is_policy_name(name):
         raise ValueError(f"unknown policy {name!r}; known: {', '.join(policy_names())}")
     try:
         if name.startswith("ppo:"):
             return _ppo(name[4:], shield=False, **options)
         if name.startswith("ppo+shield:"):
             return _ppo(name[len("ppo+shield:") :], shield=True, **options)
+        if name.endswith(SHIELD_SUFFIX):
+            return _shielded(POLICIES[name.removesuffix(SHIELD_SUFFIX)](), **options)
         return POLICIES[name](**options)
     except ImportError as exc:
         raise ValueError(f"policy {name!r} is not available here: {exc}") from None

@@ -32,7 +32,7 @@ import vo_env
 from agents.sb3_policy import TRUST_FLAG_HELP, trust_all_models
 from baselines.evaluation import EvalSpec, run_episode, wilson_interval
 from baselines.experiments import Cell, CellStore
-from baselines.registry import policy_names
+from baselines.registry import is_policy_name, policy_names
 from vo_env import plotting
 from vo_env import validation as check
 from vo_env.files import atomic_write_json, atomic_write_text
@@ -99,8 +99,7 @@ def parse_policies(text: str) -> list[tuple[str, dict[str, Any]]]:
             if not sep or not key.strip():
                 raise ValueError(f"bad option {pair!r} of policy {name!r}: use key=value")
             opts[key.strip()] = check.option_value(value)
-        base = name.split(":", 1)[0] + (":PATH" if ":" in name else "")
-        if base not in policy_names():
+        if not is_policy_name(name):
             raise ValueError(f"unknown policy {name!r}; known: {', '.join(policy_names())}")
         out.append((name, opts))
     if not out:
