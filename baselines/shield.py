@@ -90,6 +90,7 @@ from typing import Any
 import numpy as np
 from pettingzoo import ParallelEnv
 from pettingzoo.utils.wrappers import BaseParallelWrapper
+from scipy.special import ndtri
 
 from baselines.estimation import DEFAULT_ACCEL_PSD, cv_horizon, cv_process_noise
 from baselines.mpc_qp import (
@@ -103,6 +104,8 @@ from baselines.mpc_qp import (
 from baselines.policy import Policy
 from baselines.tracking import TRACKER_KINDS, make_team_tracker, optional_psd, tracker_settings
 from baselines.vo_constraints import (
+    DEFAULT_BARRIER_BRAKING,
+    DEFAULT_BARRIER_DELTA,
     DEFAULT_HEAD_ON_BAND,
     DEFAULT_MAX_NEIGHBORS,
     DEFAULT_RESPONSIBILITY,
@@ -111,6 +114,7 @@ from baselines.vo_constraints import (
     DEFAULT_SLACK_URGENCY,
     DEFAULT_TIME_HORIZON,
     VOConstraintBuilder,
+    braking_barrier_rows,
     check_braking_share,
     check_flag,
     check_lookahead,
@@ -122,6 +126,7 @@ from baselines.vo_constraints import (
     urgency_weights,
 )
 from vo_env.noise import NoiseSpec
+from vo_env.validation import number
 
 try:
     import daqp
@@ -275,8 +280,16 @@ class VOShield:
         slack_urgency: float = DEFAULT_SLACK_URGENCY,
         take_over_softened: bool = True,
         neighbor_lookahead: float = 0.0,
+        barrier: bool = False,
+        barrier_braking: float = DEFAULT_BARRIER_BRAKING,
+        barrier_delta: float = DEFAULT_BARRIER_DELTA,
     ) -> None:
         require_solver("daqp", "the VO shield")
+        self.barrier = check_flag("barrier", barrier)
+        self.barrier_braking = number("barrier_braking", barrier_braking, minimum=0, maximum=1, open_min=True)
+        self.barrier_delta = number("barrier_delta", barrier_delta, minimum=0, maximum=0.5, open_min=True)
+        if self.barrier and horizon != 1:
+            raise ValueError("barrier=True needs the one-step filter (horizon=1)")
         self.braking_share = check_braking_share(braking_share)
         self.take_over_softened = check_flag("take_over_softened", take_over_softened)
         self.neighbor_lookahead = check_lookahead(neighbor_lookahead)
@@ -331,6 +344,8 @@ class VOShield:
             **({"slack_urgency": self.slack_urgency} if self.slack_urgency else {}),
             **({"take_over_softened": True} if self.take_over_softened else {}),
             **({"neighbor_lookahead": self.neighbor_lookahead} if self.neighbor_lookahead else {}),
+            **({"barrier": True, "barrier_braking": self.barrier_braking, "barrier_delta": self.barrier_delta}
+               if self.barrier else {}),
         }
 
     # ------------------------------------------------------------------ episode set-up
@@ -351,6 +366,7 @@ class VOShield:
         self._radii = np.zeros(n_entities)
         self._active = np.zeros(n_entities, dtype=bool)
         self._softened = np.zeros(n_entities, dtype=bool)  # agents softened (or braking) last step
+        self._barrier_q = float(ndtri(1.0 - self.barrier_delta))
         self._A = np.asarray(self.dynamics.A, dtype=float)
         self._B = np.asarray(self.dynamics.B, dtype=float)
         self.plans: dict[int, np.ndarray] = {}  # predictive: agent index -> (M+1, 4) filtered plan
@@ -472,7 +488,9 @@ class VOShield:
         used = np.isfinite(r)
         g = self.dt * n  # rows on u: g . u >= h  (m/s)
         h = np.where(used, r - np.einsum("ard,ad->ar", n, x0[:, 2:]), -np.inf)
-        n_vo = g.shape[1]  # VO rows per host; the cap rows (if any) follow them
+        n_vo = g.shape[1]  # VO rows per host; the barrier and cap rows (if any) follow them
+        if self.barrier:
+            g, h, used = self._barrier_rows(x0, radius, nb, g, h, used)
         if self.braking_share:
             g, h, used = self._cap_rows(x0, radius, nb, g, h, used)
         margin = np.einsum("ard,ad->ar", g, u_c) - h
@@ -482,9 +500,11 @@ class VOShield:
         slack = np.zeros(A)
         qp_s = np.zeros(A)
         unsafe = np.flatnonzero(~safe)
-        if len(unsafe):  # slack weights: VO rows by urgency, cap rows 1
+        if len(unsafe):  # slack weights: VO rows by urgency, barrier rows twice that, cap rows 1
             weight = np.ones(g.shape[:2])
             weight[:, :n_vo] = self._row_weights(x0, radius, nb, n_vo // self.max_neighbors)
+            if self.barrier:
+                weight[:, n_vo : n_vo + self.max_neighbors] = 2.0 * self._row_weights(x0, radius, nb, 1)
         for row in unsafe.tolist():
             t = time.perf_counter()
             m = used[row]
@@ -515,6 +535,16 @@ class VOShield:
     def _cap_box(self, x0, cap) -> tuple[np.ndarray, np.ndarray]:
         """(A, 2) bounds ``lo <= v_1 <= hi`` (m/s) on the next velocity under the caps."""
         return speed_cap_bounds(cap[:, None], x0[:, 2:], CAP_BRAKING * self.dt * self.u_max)
+
+    def _barrier_rows(self, x0, radius, nb, g, h, used):
+        """Append one braking-barrier row per neighbour slot on u (m/s), after the VO rows."""
+        n, rhs = braking_barrier_rows(x0[:, :2], x0[:, 2:], radius, nb, self.barrier_braking * self.u_max,
+                                      self.dt, self._barrier_q, self._builder_options["safety_margin"],
+                                      self._builder_options["responsibility"])  # fmt: skip
+        on = np.isfinite(rhs)
+        h_b = np.where(on, rhs - np.einsum("akd,ad->ak", n, x0[:, 2:]), -np.inf)
+        return (np.concatenate([g, self.dt * n], axis=1), np.concatenate([h, h_b], axis=1),
+                np.concatenate([used, on], axis=1))  # fmt: skip
 
     def _cap_rows(self, x0, radius, nb, g, h, used):
         """Append the speed cap as 4 rows per host on u (``+-v_1 <= bound`` per axis, m/s)."""

@@ -48,6 +48,10 @@ DEFAULT_RESPONSIBILITY = 0.5
 DEFAULT_SENSING_RADIUS = 2.0  # m
 DEFAULT_MAX_NEIGHBORS = 8
 DEFAULT_HEAD_ON_BAND = 1.0  # fraction of r_i + r_j
+#: The braking barrier's deceleration as a share of the input bound (below 1, so that one pair's
+#: barrier can always be kept: :func:`braking_barrier`) and the risk level of its quantiles.
+DEFAULT_BARRIER_BRAKING = 0.8
+DEFAULT_BARRIER_DELTA = 0.01
 #: Speed-and-separation cap of the VO-MPC and the shield: braking at this share of the input
 #: bound must stop short of the nearest neighbour ahead (separation_speed_cap). The VO-MPC's
 #: circle24 collisions were agents sprinting (to 1.9 m/s, behind schedule) into a crowd whose
@@ -282,6 +286,89 @@ def separation_speed_cap(
     if sight is not None:
         nearest = np.minimum(nearest, np.maximum(sight - 2.0 * radius, 0.0))
     return np.maximum(floor, np.sqrt(2.0 * braking * nearest))
+
+
+def braking_barrier_rows(
+    host_pos: np.ndarray,
+    host_vel: np.ndarray,
+    radius: np.ndarray,
+    nb: NeighborSet,
+    braking: float,
+    dt: float,
+    q: float,
+    margin: float,
+    responsibility: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Braking-distance barrier rows ``n . v_1 >= rhs`` on each host's next velocity (m/s).
+
+    :func:`braking_barrier` one step ahead: host and neighbours advanced by ``dt`` at their
+    current (estimated) velocities. Args: host_pos, host_vel (A, 2) m, m/s; radius (A,) m;
+    the rest as in :func:`braking_barrier`. Returns ``(normals (A, K, 2), rhs (A, K))``.
+    """
+    mean = nb.mean[:, :, 0]
+    return braking_barrier(host_pos[:, None] + dt * host_vel[:, None], host_vel[:, None], radius[:, None],
+                           mean[..., :2] + dt * mean[..., 2:], mean[..., 2:], nb.radii, nb.pos_cov,
+                           nb.vel_cov[:, :, 0], nb.active, nb.valid, braking, q, margin,
+                           responsibility)  # fmt: skip
+
+
+def braking_barrier(
+    host_pos: np.ndarray,
+    host_vel: np.ndarray,
+    host_radius: np.ndarray,
+    nb_pos: np.ndarray,
+    nb_vel: np.ndarray,
+    nb_radius: np.ndarray,
+    pos_cov: np.ndarray,
+    vel_cov: np.ndarray,
+    active: np.ndarray,
+    valid: np.ndarray,
+    braking: float,
+    q: float,
+    margin: float,
+    responsibility: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Braking-distance barrier rows ``n . v_i >= rhs`` on a host velocity (m/s).
+
+    The double-integrator safety barrier of Wang, Ames and Egerstedt (T-RO 2017): a pair whose
+    closing speed ``c = n . (v_j - v_i)`` along the line of centres (``n`` unit, from the
+    neighbour to the host) obeys ``c <= sqrt(2 alpha g)`` can still stop before contact by
+    braking at ``alpha`` along that line, where ``g`` is the surface gap. Kept at every step, the
+    set of such states is forward invariant for one pair whenever the input bound exceeds
+    ``alpha`` (callers use a ``braking`` below the bound for that reason).
+
+    * toward a neighbour that does not avoid (mover, static disc, finished agent, or an agent
+      taken over): ``alpha = braking`` and the host takes all of it,
+      ``n . v_i >= n . v_j - sqrt(2 braking g)``;
+    * toward an agent that also avoids: ``alpha = 2 braking`` (both brake) and the host takes
+      the ``responsibility`` share of the excess closing speed
+      ``d = n . (v_j - v_ref) - sqrt(4 braking g)`` measured from its reference velocity
+      ``v_ref`` (``host_vel``): ``n . v_i >= n . v_ref + responsibility d``.
+
+    Chance constraint: ``g`` is the gap less ``q`` standard deviations of the neighbour's
+    position estimate along ``n`` and ``margin``; ``v_j`` is taken ``q`` standard deviations of
+    its velocity estimate toward the host. Empty slots get ``rhs = -inf``.
+
+    All arrays broadcast over the same leading shape ``L`` (e.g. (A, K) or (A, K, N)):
+    positions and velocities (..., 2) in m and m/s, radii (...) m, covariances (..., 2, 2),
+    ``active`` and ``valid`` bool (...). braking: alpha, m/s^2 (> 0); q: standard deviations
+    (>= 0); margin: m; responsibility: share in (0, 1].
+
+    Returns:
+        ``(normals (L, 2), rhs (L))``.
+    """
+    offset = host_pos - nb_pos  # neighbour -> host
+    dist = np.linalg.norm(offset, axis=-1)
+    n = offset / np.maximum(dist, 1e-9)[..., None]
+    sd_p = np.sqrt(np.maximum(np.einsum("...d,...de,...e->...", n, pos_cov, n), 0.0))
+    sd_v = np.sqrt(np.maximum(np.einsum("...d,...de,...e->...", n, vel_cov, n), 0.0))
+    gap = np.maximum(dist - host_radius - nb_radius - margin - q * sd_p, 0.0)
+    v_j = np.einsum("...d,...d->...", n, nb_vel) + q * sd_v  # toward the host: the worst case
+    v_ref = np.einsum("...d,...d->...", n, host_vel)
+    passive = v_j - np.sqrt(2.0 * braking * gap)
+    shared = v_ref + responsibility * (v_j - v_ref - np.sqrt(4.0 * braking * gap))
+    rhs = np.where(active, shared, passive)
+    return n, np.where(valid, rhs, -np.inf)
 
 
 def feed_tracker(

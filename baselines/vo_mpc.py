@@ -38,12 +38,15 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
+from scipy.special import ndtri
 
 from baselines.estimation import DEFAULT_ACCEL_PSD, cv_horizon, cv_process_noise
 from baselines.mpc_qp import CvxpyTrackingQP, DenseTrackingQP, QPData, require_solver
 from baselines.policy import Policy
 from baselines.tracking import TRACKER_KINDS, make_team_tracker, optional_psd, tracker_settings
 from baselines.vo_constraints import (
+    DEFAULT_BARRIER_BRAKING,
+    DEFAULT_BARRIER_DELTA,
     DEFAULT_BRAKING_SHARE,
     DEFAULT_HEAD_ON_BAND,
     DEFAULT_MAX_NEIGHBORS,
@@ -55,6 +58,7 @@ from baselines.vo_constraints import (
     DEFAULT_SLACK_URGENCY,
     DEFAULT_TIME_HORIZON,
     VOConstraintBuilder,
+    braking_barrier,
     check_braking_share,
     check_flag,
     check_lookahead,
@@ -66,6 +70,7 @@ from baselines.vo_constraints import (
     urgency_weights,
 )
 from vo_env.noise import NoiseSpec
+from vo_env.validation import number
 
 #: A plan whose largest slack exceeds this (m/s) counts as softened (:func:`take_over_from`).
 SOFTENED_SLACK = 1e-6
@@ -408,8 +413,14 @@ class VOMPC(MPCBase):
         take_over_softened: bool = False,
         neighbor_lookahead: float = DEFAULT_NEIGHBOR_LOOKAHEAD,
         passive_time_horizon: float | None = None,
+        barrier: bool = False,
+        barrier_braking: float = DEFAULT_BARRIER_BRAKING,
+        barrier_delta: float = DEFAULT_BARRIER_DELTA,
         **kwargs: Any,
     ) -> None:
+        self.barrier = check_flag("barrier", barrier)
+        self.barrier_braking = number("barrier_braking", barrier_braking, minimum=0, maximum=1, open_min=True)
+        self.barrier_delta = number("barrier_delta", barrier_delta, minimum=0, maximum=0.5, open_min=True)
         self.take_over_softened = check_flag("take_over_softened", take_over_softened)
         self.slack_urgency = check_slack_urgency(slack_urgency)
         self.braking_share = check_braking_share(braking_share)
@@ -423,7 +434,7 @@ class VOMPC(MPCBase):
             self._builder_options["passive_time_horizon"] = passive_time_horizon
         # validate now (clear errors at construction), rebuilt with the env's noise at reset
         probe = VOConstraintBuilder(NoiseSpec(), 0.05, **self._builder_options)
-        self.rows_per_neighbor = probe.rows_per_neighbor
+        self.rows_per_neighbor = probe.rows_per_neighbor + int(self.barrier)
         super().__init__(neighbor_lookahead=neighbor_lookahead, **kwargs)
         self.delta, self.mode = float(delta), mode
         if mode == "paper":
@@ -435,6 +446,8 @@ class VOMPC(MPCBase):
             out["braking_share"] = self.braking_share
         if self.take_over_softened:  # likewise
             out["take_over_softened"] = True
+        if self.barrier:  # likewise
+            out.update(barrier=True, barrier_braking=self.barrier_braking, barrier_delta=self.barrier_delta)
         return out
 
     def reset(self, env, seed=None) -> None:
@@ -451,6 +464,10 @@ class VOMPC(MPCBase):
 
     def _rows(self, hosts, host, radius, nb):
         normals, rhs = self.builder.rows(hosts, host, radius, nb)
+        if self.barrier:  # one braking-barrier row per neighbour and step, after the VO rows
+            n_b, rhs_b = self._barrier_rows(host, radius, nb)
+            normals = np.concatenate([normals, n_b[:, :, :, None]], axis=3)
+            rhs = np.concatenate([rhs, rhs_b[:, :, :, None]], axis=3)
         G = np.zeros((*normals.shape[:-1], 4))
         G[..., 2:] = normals
         if self.slack_urgency > 0:
@@ -461,6 +478,18 @@ class VOMPC(MPCBase):
             G[..., 2:] *= w[:, :, None, None, None]
             rhs = rhs * w[:, :, None, None]
         return G, rhs, nb.valid
+
+
+    def _barrier_rows(self, host, radius, nb):
+        """(A, K, N, 2) normals and (A, K, N) rhs of :func:`~baselines.vo_constraints.braking_barrier`
+        on the plan's velocity at steps 1..N, from the previous plan and the neighbour predictions."""
+        q = float(ndtri(1.0 - self.barrier_delta))
+        return braking_barrier(host[:, None, 1:, :2], host[:, None, 1:, 2:], radius[:, None, None],
+                               nb.mean[:, :, 1:, :2], nb.mean[:, :, 1:, 2:], nb.radii[:, :, None],
+                               nb.pos_cov[:, :, None], nb.vel_cov, nb.active[:, :, None],
+                               nb.valid[:, :, None], self.barrier_braking * self.accel_limit, q,
+                               self._builder_options["safety_margin"],
+                               self._builder_options["responsibility"])  # fmt: skip
 
 
 #: Status of a solution the solver called a success whose inputs or states are unusable.
