@@ -92,7 +92,7 @@ from pettingzoo import ParallelEnv
 from pettingzoo.utils.wrappers import BaseParallelWrapper
 from scipy.special import ndtri
 
-from baselines.estimation import DEFAULT_ACCEL_PSD, cv_horizon, cv_process_noise
+from baselines.estimation import DEFAULT_ACCEL_PSD
 from baselines.mpc_qp import (
     CAP_BRAKING,
     DEFAULT_RHO,
@@ -101,8 +101,9 @@ from baselines.mpc_qp import (
     require_solver,
     speed_cap_bounds,
 )
+from baselines.neighbors import NeighborPipeline
 from baselines.policy import Policy
-from baselines.tracking import TRACKER_KINDS, make_team_tracker, optional_psd, tracker_settings
+from baselines.tracking import TRACKER_KINDS, optional_psd, tracker_settings
 from baselines.vo_constraints import (
     DEFAULT_BARRIER_BRAKING,
     DEFAULT_BARRIER_DELTA,
@@ -119,10 +120,7 @@ from baselines.vo_constraints import (
     check_flag,
     check_lookahead,
     check_slack_urgency,
-    feed_tracker,
-    gather_neighbors,
     separation_speed_cap,
-    take_over_from,
     urgency_weights,
 )
 from vo_env.noise import NoiseSpec
@@ -359,13 +357,11 @@ class VOShield:
         n_agents, n_entities = env.scenario.n_agents, env.scenario.n_agents + env.scenario.n_obstacles
         self.builder = VOConstraintBuilder(self.noise, self.dt, **self._builder_options)
         self.builder.reset(n_agents, n_entities)
-        self.tracker = make_team_tracker(self.tracker_kind, self.dt, self.noise, self.accel_psd,
-                                         self.quiet_accel_psd, self.passive_accel_psd)  # fmt: skip
-        q_pred = cv_process_noise(self.dt, self.noise, self.prediction_accel_psd)
-        self._Fk, self._Qk = cv_horizon(self.dt, q_pred, self.horizon)
-        self._radii = np.zeros(n_entities)
-        self._active = np.zeros(n_entities, dtype=bool)
-        self._softened = np.zeros(n_entities, dtype=bool)  # agents softened (or braking) last step
+        self.neighbors = NeighborPipeline(self.sensing_radius, self.max_neighbors, self.neighbor_lookahead,
+                                          self.tracker_kind, self.accel_psd, self.prediction_accel_psd,
+                                          self.quiet_accel_psd, self.passive_accel_psd,
+                                          self.take_over_softened)  # fmt: skip
+        self.neighbors.reset(self.dt, self.noise, self.horizon, n_entities)
         self._barrier_q = float(ndtri(1.0 - self.barrier_delta))
         self._A = np.asarray(self.dynamics.A, dtype=float)
         self._B = np.asarray(self.dynamics.B, dtype=float)
@@ -406,24 +402,17 @@ class VOShield:
         u_c = np.clip(u_prop, -self.u_max, self.u_max)  # what the env would apply
 
         try:
-            feed_tracker(self.tracker, hosts, [infos[a]["neighbors"] for a in agents], self._radii,
-                         self._active)  # fmt: skip
-            nb = gather_neighbors(self.tracker.all_estimates(), hosts, x0[:, :2], self.sensing_radius,
-                                  self.max_neighbors, self._Fk, self._Qk, self._radii, self._active,
-                                  x0[:, 2:], self.neighbor_lookahead)  # fmt: skip
+            nb = self.neighbors.step(hosts, x0, [infos[a]["neighbors"] for a in agents])
         except (KeyError, IndexError, ValueError, TypeError) as exc:
-            problem = _neighbor_problem(agents, infos, len(self._radii))
+            problem = _neighbor_problem(agents, infos, len(self.neighbors.radii))
             raise ValueError(problem or f"shield: inconsistent neighbour data ({exc!r})") from None
-        if self.take_over_softened:  # full responsibility toward neighbours softened last step
-            take_over_from(nb, self._softened)
         if self.horizon == 1:
             out, status, slack, qp_s = self._one_step(hosts, x0, radius, nb, u_c)
         else:
             out, status, slack, qp_s = self._predictive(hosts, x0, radius, nb, u_c)
         fallback = np.array([st in ("softened", "brake") for st in status]) | ~finite
         passed = np.array([st == "pass" for st in status]) & finite
-        self._softened[:] = False
-        self._softened[hosts] = fallback
+        self.neighbors.remember_softened(hosts, fallback)
         shared = time.perf_counter() - t0 - qp_s.sum()
         counts = nb.valid.sum(axis=1)
 

@@ -40,10 +40,11 @@ from typing import Any
 import numpy as np
 from scipy.special import ndtri
 
-from baselines.estimation import DEFAULT_ACCEL_PSD, cv_horizon, cv_process_noise
+from baselines.estimation import DEFAULT_ACCEL_PSD
 from baselines.mpc_qp import CvxpyTrackingQP, DenseTrackingQP, QPData, require_solver
+from baselines.neighbors import NeighborPipeline
 from baselines.policy import Policy
-from baselines.tracking import TRACKER_KINDS, make_team_tracker, optional_psd, tracker_settings
+from baselines.tracking import TRACKER_KINDS, optional_psd, tracker_settings
 from baselines.vo_constraints import (
     DEFAULT_BARRIER_BRAKING,
     DEFAULT_BARRIER_DELTA,
@@ -63,10 +64,7 @@ from baselines.vo_constraints import (
     check_flag,
     check_lookahead,
     check_slack_urgency,
-    feed_tracker,
-    gather_neighbors,
     separation_speed_cap,
-    take_over_from,
     urgency_weights,
 )
 from vo_env.noise import NoiseSpec
@@ -221,14 +219,12 @@ class MPCBase(Policy):
                 per = self.separate_slack_steps + 1
                 self._solver = CvxpyTrackingQP(self.dynamics, slack_layout=(per, per - 1), **options)
             self._solver_key = key
-        self.tracker = make_team_tracker(self.tracker_kind, self.dt, self.noise, self.accel_psd,
-                                         self.quiet_accel_psd, self.passive_accel_psd)  # fmt: skip
-        q_pred = cv_process_noise(self.dt, self.noise, self.prediction_accel_psd)
-        self._pred_Fk, self._pred_Qk = cv_horizon(self.dt, q_pred, self.horizon)
+        self.neighbors = NeighborPipeline(self.sensing_radius, self.max_neighbors, self.neighbor_lookahead,
+                                          self.tracker_kind, self.accel_psd, self.prediction_accel_psd,
+                                          self.quiet_accel_psd, self.passive_accel_psd,
+                                          self.take_over_softened)  # fmt: skip
         n_entities = env.scenario.n_agents + env.scenario.n_obstacles
-        self._radii = np.zeros(n_entities)
-        self._active = np.zeros(n_entities, dtype=bool)
-        self._softened = np.zeros(n_entities, dtype=bool)  # agents whose plan was softened last step
+        self.neighbors.reset(self.dt, self.noise, self.horizon, n_entities)
         self.plans: dict[int, np.ndarray] = {}  # agent index -> (N+1, 4) previous nominal plan
         self.inputs: dict[int, np.ndarray] = {}  # agent index -> (N, 2) previous plan's inputs
 
@@ -243,13 +239,8 @@ class MPCBase(Policy):
         x0 = np.array([infos[a]["state"] for a in agents], dtype=float)
         radius = np.array([infos[a]["radius"] for a in agents], dtype=float)
         xref = np.stack([_reference_window(infos[a]["reference"], N, self.dt) for a in agents])
-        self._track(agents, hosts, infos)
+        nb = self.neighbors.step(hosts, x0, [infos[a]["neighbors"] for a in agents])
         host = self._host_predictions(hosts, x0)
-        nb = gather_neighbors(self.tracker.all_estimates(), hosts, x0[:, :2], self.sensing_radius,
-                              self.max_neighbors, self._pred_Fk, self._pred_Qk, self._radii,
-                              self._active, x0[:, 2:], self.neighbor_lookahead)  # fmt: skip
-        if self.take_over_softened:  # full responsibility toward neighbours softened last step
-            take_over_from(nb, self._softened)
         self._row_weights = None  # (A, K) set by _rows when it scales the rows
         G, h, valid = self._rows(hosts, host, radius, nb)  # (A, K, N, S, 4), (A, K, N, S), (A, K)
         caps = self._speed_caps(x0, radius, nb)  # (A,) m/s per axis, or None
@@ -292,15 +283,11 @@ class MPCBase(Policy):
             }
         self.last_info = info
         if self.take_over_softened:  # remember who was softened, for the next step
-            self._softened[:] = False
-            self._softened[hosts] = [info[a]["fallback"] or info[a]["slack"] > SOFTENED_SLACK for a in agents]
+            softened = [info[a]["fallback"] or info[a]["slack"] > SOFTENED_SLACK for a in agents]
+            self.neighbors.remember_softened(hosts, np.array(softened))
         return actions
 
     # ------------------------------------------------------------------ pieces
-    def _track(self, agents: list[str], hosts: np.ndarray, infos: dict) -> None:
-        """Feed this step's measurements to the Kalman filters; remember radii and activity."""
-        feed_tracker(self.tracker, hosts, [infos[a]["neighbors"] for a in agents], self._radii, self._active)
-
     def _host_predictions(self, hosts: np.ndarray, x0: np.ndarray) -> np.ndarray:
         """(A, N+1, 4): previous plans shifted by one step and re-anchored at the measured state."""
         N = self.horizon

@@ -146,15 +146,16 @@ def test_planners_default_to_one_filter_plus_passive_tracks_and_the_imm_is_an_op
                              ("goal+shield", BatchTeamTracker)):  # fmt: skip
         pol = make_policy(name)
         pol.reset(env, seed=0)
-        tracker = getattr(pol, "tracker", None) or pol.shield.tracker
+        tracker = pol.neighbors.tracker if hasattr(pol, "neighbors") else pol.shield.neighbors.tracker
         assert isinstance(tracker, ActivitySplitTracker) and isinstance(tracker.active, active_cls), name
     paper = make_policy("vo-mpc-paper")
     paper.reset(env, seed=0)
-    assert type(paper.tracker) is BatchTeamTracker
+    assert type(paper.neighbors.tracker) is BatchTeamTracker
     assert "quiet_accel_psd" not in paper.settings() and "passive_accel_psd" not in paper.settings()
     assert make_policy("vo-mpc").settings()["passive_accel_psd"] == 0.0
     imm = make_policy("vo-mpc", quiet_accel_psd=1.0)
     imm.reset(env, seed=0)
-    assert isinstance(imm.tracker.active, IMMTeamTracker) and imm.settings()["quiet_accel_psd"] == 1.0
+    assert isinstance(imm.neighbors.tracker.active, IMMTeamTracker)
+    assert imm.settings()["quiet_accel_psd"] == 1.0
     with pytest.raises(ValueError, match="passive_accel_psd"):
         make_policy("vo-mpc", passive_accel_psd=-1.0)

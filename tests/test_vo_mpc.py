@@ -147,7 +147,7 @@ def test_take_over_changes_nothing_until_a_plan_is_softened():
             for a in u_on:  # inert so far: nobody was softened on an earlier step
                 np.testing.assert_array_equal(u_on[a], u_off[a])
             flagged = {a for a, t in on.last_info.items() if t["fallback"] or t["slack"] > 1e-6}
-            assert {a for a in u_on if on._softened[env.agent_name_mapping[a]]} == flagged
+            assert {a for a in u_on if on.neighbors.softened[env.agent_name_mapping[a]]} == flagged
             if flagged:
                 softened_at = step
         elif any(not np.array_equal(u_on[a], u_off[a]) for a in u_on):
@@ -170,15 +170,15 @@ def test_neighbour_ranking_and_passive_risk_defaults(monkeypatch):
     """The VO-MPC ranks neighbours with a 0.5 s look-ahead from the hosts' measured velocities and
     uses 0.003 toward passive neighbours (both recorded in settings); the paper-literal variant
     and the deterministic MPC keep the K nearest and record neither."""
-    import baselines.vo_mpc as vo_mpc
+    import baselines.neighbors as neighbors
 
     settings = make_policy("vo-mpc").settings()
     assert settings["neighbor_lookahead"] == 0.5 and settings["passive_position_delta"] == 0.003
     for name in ("vo-mpc-paper", "det-mpc"):
         assert not {"neighbor_lookahead", "passive_position_delta"} & set(make_policy(name).settings())
     seen = []
-    real = vo_mpc.gather_neighbors
-    monkeypatch.setattr(vo_mpc, "gather_neighbors", lambda *a: seen.append(a) or real(*a))
+    real = neighbors.gather_neighbors
+    monkeypatch.setattr(neighbors, "gather_neighbors", lambda *a: seen.append(a) or real(*a))
     env = vo_env.parallel_env("paper1", noise_scale=1.0)
     obs, infos = env.reset(seed=0)
     policy = make_policy("vo-mpc")
