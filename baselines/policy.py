@@ -36,7 +36,7 @@ class Policy(ABC):
     def settings(self) -> dict[str, Any]:
         """Every setting that changes what the policy does, defaults resolved, JSON-able.
 
-        Saved experiment cells (:mod:`baselines.experiments`) put it in their identity, so a
+        Saved experiment cells (:mod:`baselines.lab.experiments`) put it in their identity, so a
         changed default starts a new cell instead of silently mixing old and new results.
         Empty (the default) records nothing beyond the policy's name and options.
         """

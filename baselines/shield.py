@@ -56,6 +56,15 @@ Predictive filter (``horizon=M > 1``)
     circle6 / crossing8 / movers6; README): ``ppo+shield:ppo_circle6`` 0 / 0 / 1 with M = 10
     against 5 / 0 / 6 with the one-step filter; without the cap 35 collisions on circle6 alone.
 
+Braking barrier (one-step filter, ``barrier``, default on)
+    One more row per neighbour, ``n . v_1 >= n . v_j - sqrt(2 alpha g)`` (full responsibility
+    toward neighbours that do not avoid; the reciprocal share of the excess closing speed toward
+    agents that do): the closing speed along the line of centres must stay below the speed from
+    which braking at ``alpha = 0.8 a_max`` stops short of contact (the double-integrator barrier
+    of Wang, Ames and Egerstedt, T-RO 2017). A velocity obstacle truncated at 1 s does not see a
+    mover that is more than 1 s away but too fast to escape later; the barrier does. Its rows
+    are softened last (twice the VO rows' weight). docs/design.md, "What the shield guarantees".
+
 Infeasible case (no action satisfies every row within the input bounds), handled the same way
 in both variants: the rows are softened with an exact L1 penalty, one slack per row (m/s), as in
 the VO-MPC, so the returned action violates the rows as little as possible (the total violation
@@ -247,6 +256,12 @@ class VOShield:
             there). The comparison's scenes have at most K other entities, so it cannot change
             them (ppo+shield:ppo_circle6 on movers6, 100 seeds: the same 5 collisions with 0,
             0.5 and 1 s); it matters in crowds larger than K + 1, where it is not measured.
+        barrier: add one braking-distance barrier row per neighbour
+            (:func:`~baselines.vo_constraints.braking_barrier_rows`; see "Braking barrier" in the
+            module docstring). Default None: on for the one-step filter; the predictive filter
+            does not take it (True with ``horizon > 1`` is an error).
+        barrier_braking: the barrier's deceleration as a share of the input bound, in (0, 1]
+            (default 0.8). barrier_delta: risk level of its quantiles (default 0.01).
     """
 
     name = "vo-shield"
@@ -278,12 +293,12 @@ class VOShield:
         slack_urgency: float = DEFAULT_SLACK_URGENCY,
         take_over_softened: bool = True,
         neighbor_lookahead: float = 0.0,
-        barrier: bool = False,
+        barrier: bool | None = None,
         barrier_braking: float = DEFAULT_BARRIER_BRAKING,
         barrier_delta: float = DEFAULT_BARRIER_DELTA,
     ) -> None:
         require_solver("daqp", "the VO shield")
-        self.barrier = check_flag("barrier", barrier)
+        self.barrier = horizon == 1 if barrier is None else check_flag("barrier", barrier)
         self.barrier_braking = number("barrier_braking", barrier_braking, minimum=0, maximum=1, open_min=True)
         self.barrier_delta = number("barrier_delta", barrier_delta, minimum=0, maximum=0.5, open_min=True)
         if self.barrier and horizon != 1:

@@ -11,7 +11,7 @@ velocity, m/s):
    what ``scripts/train.py --shield`` trains behind.
 2. ``ShieldedPolicy(policy)``: the same shield around a :class:`baselines.policy.Policy`
    (your own subclass, or one from the registry: ``make_policy("goal+shield")`` is
-   ``ShieldedPolicy(make_policy("goal"))``), scored by ``baselines.evaluation.run_episode``.
+   ``ShieldedPolicy(make_policy("goal"))``), scored by ``baselines.lab.evaluation.run_episode``.
 
 On the unshielded run a ``VOShield`` only watches (its corrections are computed, not applied),
 so both runs report how many agent-steps the shield corrected (or would have corrected).
@@ -29,9 +29,9 @@ import argparse
 import numpy as np
 
 import vo_env
-from baselines.evaluation import run_episode
+from baselines.lab.evaluation import run_episode
+from baselines.lab.registry import make_policy
 from baselines.policy import Policy
-from baselines.registry import make_policy
 from baselines.shield import ShieldedPolicy, ShieldWrapper, VOShield
 
 

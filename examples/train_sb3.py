@@ -6,9 +6,9 @@ Shows the pieces ``scripts/train.py`` is made of, in a readable minimum:
   ``[-1, 1]^2``, times ``accel_limit`` m/s^2) -> ``ScaleObservations`` (lengths / 4 m, ...);
 * ``agents.vec_env.MultiAgentVecEnv`` makes every agent of every env one SB3 vector slot, so one
   network acts for all of them (parameter sharing) and agents that finish early are handled;
-* the model carries its scales in ``vo_adapter``, so ``baselines.registry.make_policy("ppo:PATH")``
+* the model carries its scales in ``vo_adapter``, so ``baselines.lab.registry.make_policy("ppo:PATH")``
   feeds it physical observations and gets physical actions back, and
-  ``baselines.evaluation.evaluate`` / ``run_episode`` score it like any planner.
+  ``baselines.lab.evaluation.evaluate`` / ``run_episode`` score it like any planner.
 
 Run::
 
@@ -34,8 +34,8 @@ import vo_env
 from agents.sb3_policy import ADAPTER_ATTR, trust_model_file
 from agents.vec_env import MultiAgentVecEnv
 from agents.wrappers import ScaleActions, ScaleObservations
-from baselines.evaluation import EvalSpec, evaluate, run_episode, summarize
-from baselines.registry import make_policy
+from baselines.lab.evaluation import EvalSpec, evaluate, run_episode, summarize
+from baselines.lab.registry import make_policy
 
 
 def make_training_env(options: dict) -> ScaleObservations:

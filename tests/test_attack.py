@@ -6,7 +6,7 @@ import pytest
 import vo_env
 from baselines.attack import ChargePolicy, RandomPolicy
 from baselines.goal import GoalTracking
-from baselines.registry import POLICIES, is_policy_name, make_policy, policy_names
+from baselines.lab.registry import POLICIES, is_policy_name, make_policy, policy_names
 from baselines.shield import ShieldedPolicy
 
 

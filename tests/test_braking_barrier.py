@@ -81,10 +81,10 @@ def test_the_shield_barrier_acts_where_the_truncated_cone_does_not():
     infos = scene_infos(states)
     infos["agent_0"]["neighbors"]["active"] = np.array([False])
     u_prop = np.zeros(2)
-    plain = VOShield(time_horizon=0.05, braking_share=0.0)
+    plain = VOShield(time_horizon=0.05, braking_share=0.0, barrier=False)
     plain.reset(fake_env(2, noise))
     assert plain.filter({"agent_0": u_prop}, {"agent_0": infos["agent_0"]})["agent_0"] is u_prop
-    shield = VOShield(time_horizon=0.05, braking_share=0.0, barrier=True)
+    shield = VOShield(time_horizon=0.05, braking_share=0.0)  # the barrier is on by default
     shield.reset(fake_env(2, noise))
     u = shield.filter({"agent_0": u_prop}, {"agent_0": infos["agent_0"]})["agent_0"]
     np.testing.assert_allclose(u, [-A_MAX, 0.0], atol=1e-6)
@@ -99,14 +99,15 @@ def test_barrier_options_are_checked():
         VOShield(barrier=True, barrier_delta=0.7)
     with pytest.raises(ValueError, match="one-step"):
         VOShield(barrier=True, horizon=10)
+    assert not VOShield(horizon=10).barrier and VOShield().barrier
 
 
 def test_the_vo_mpc_barrier_adds_one_row_per_neighbour_and_step_and_keeps_the_swap_safe():
     """barrier=True adds a row per neighbour and step; the 2.4 m/s head-on swap stays
     collision-free with every agent home and no fallback."""
     import vo_env
-    from baselines.evaluation import run_episode
-    from baselines.registry import make_policy
+    from baselines.lab.evaluation import run_episode
+    from baselines.lab.registry import make_policy
     from vo_env.scenarios import circle
 
     plain, barrier = make_policy("vo-mpc"), make_policy("vo-mpc", barrier=True)
@@ -119,7 +120,7 @@ def test_the_vo_mpc_barrier_adds_one_row_per_neighbour_and_step_and_keeps_the_sw
 
 @pytest.mark.parametrize("options", [{"barrier_braking": 1.5}, {"barrier_delta": 0.0}, {"barrier": "yes"}])
 def test_vo_mpc_barrier_options_are_checked(options):
-    from baselines.registry import make_policy
+    from baselines.lab.registry import make_policy
 
     with pytest.raises(ValueError, match=next(iter(options))):
         make_policy("vo-mpc", **options)

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from baselines.evaluation import EvalSpec, evaluate, summarize, wilson_interval
+from baselines.lab.evaluation import EvalSpec, evaluate, summarize, wilson_interval
 
 ROOT = Path(__file__).resolve().parents[1]
 TIMING = {"solve_ms_median", "solve_ms_p90"}
@@ -40,7 +40,7 @@ def test_ray_gives_the_serial_results():
 def test_worker_processes_use_one_blas_thread():
     """Each worker limits its BLAS to one thread (W workers on W cores would oversubscribe)."""
     code = ("import numpy, threadpoolctl\n"
-            "from baselines.evaluation import one_blas_thread\n"
+            "from baselines.lab.evaluation import one_blas_thread\n"
             "one_blas_thread()\n"
             "blas = [p for p in threadpoolctl.threadpool_info() if p['user_api'] == 'blas']\n"
             "assert blas, 'NumPy reports no BLAS'\n"
@@ -56,11 +56,13 @@ def test_every_evaluation_path_limits_blas(monkeypatch):
     BLAS thread and gives the caller's setting back afterwards."""
     import threadpoolctl
 
-    import baselines.evaluation as evaluation
-    from baselines.ray_backend import _run_chunk
+    import baselines.lab.episodes as episodes
+    import baselines.lab.evaluation as evaluation
+    from baselines.lab.ray_backend import _run_chunk
 
     calls = []
     monkeypatch.setattr(evaluation, "one_blas_thread", lambda: calls.append("limit"))
+    monkeypatch.setattr(episodes, "one_blas_thread", lambda: calls.append("limit"))
     tiny = EvalSpec("goal", {"scenario": "paper1", "max_steps": 3})
     evaluation._worker_init(tiny)
     _run_chunk(tiny, [])

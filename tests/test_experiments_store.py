@@ -12,8 +12,8 @@ from pathlib import Path
 
 import pytest
 
-from baselines.evaluation import EvalSpec
-from baselines.experiments import Cell, CellStore, load_results
+from baselines.lab.evaluation import EvalSpec
+from baselines.lab.experiments import Cell, CellStore, load_results
 from vo_env.files import append_jsonl, atomic_write_json, atomic_write_text
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -190,7 +190,7 @@ def test_committed_paper_cells_are_the_reports_cells():
 def test_rows_with_non_finite_values_are_written_as_null_and_read_back_as_good(tmp_path):
     """What the writer writes, the reader accepts: a NaN or infinite metric becomes null, so the
     row is neither quarantined nor rerun on every resume."""
-    from baselines.experiments import read_rows
+    from baselines.lab.experiments import read_rows
 
     path = tmp_path / "cell.jsonl"
     append_jsonl(path, _row(0, max_slack=float("nan"), solve_ms_p90=float("inf"),

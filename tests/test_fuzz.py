@@ -17,8 +17,8 @@ from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
 import vo_env
-from baselines.evaluation import summarize
-from baselines.experiments import read_rows, row_problem
+from baselines.lab.evaluation import summarize
+from baselines.lab.experiments import read_rows, row_problem
 from vo_env.scenario_file import EXAMPLES_DIR, ScenarioFileError, parse_scenario_text, scenario_from_dict
 from vo_env.scenarios import first_overlap
 

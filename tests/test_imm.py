@@ -138,7 +138,7 @@ def test_factory_builds_what_the_settings_ask_for():
 
 def test_planners_default_to_one_filter_plus_passive_tracks_and_the_imm_is_an_option():
     import vo_env
-    from baselines.registry import make_policy
+    from baselines.lab.registry import make_policy
 
     env = vo_env.parallel_env(scenario="paper4")
     env.reset(seed=0)

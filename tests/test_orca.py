@@ -7,10 +7,10 @@ import pyrvo
 import pytest
 
 import vo_env
-from baselines.evaluation import run_episode
 from baselines.goal import GoalTracking
+from baselines.lab.evaluation import run_episode
+from baselines.lab.registry import make_policy
 from baselines.orca import ORCAPolicy, orca_u
-from baselines.registry import make_policy
 from vo_env import Scenario
 
 R = 0.1

@@ -79,7 +79,7 @@ def test_registry(readme, capsys):
     env = ns["env"]
     assert len(env.agents) == 12 and env.unwrapped.scenario.max_steps == 400
     assert capsys.readouterr().out.split() == ["12", "400"]
-    from vo_env.scenarios import SCENARIOS
+    from vo_env.catalogue import SCENARIOS
 
     for scene in SCENARIOS:  # "one id per built-in scene", in both registries
         assert f"vo_env/{scene}-v0" in pettingzoo.parallel_registry
@@ -124,8 +124,8 @@ def test_recipe_train_a_policy(readme, monkeypatch):
     # "usable as --policy ppo+shield:runs/ppo_demo.zip --trust-model": the registry loads it with its
     # adapter once trusted (it is not a shipped model)
     from agents.sb3_policy import TRUSTED_HASHES_ENV, trust_model_file
-    from baselines.evaluation import run_episode
-    from baselines.registry import make_policy
+    from baselines.lab.evaluation import run_episode
+    from baselines.lab.registry import make_policy
 
     monkeypatch.setenv(TRUSTED_HASHES_ENV, "")  # trusted for this test only
     trust_model_file(path)

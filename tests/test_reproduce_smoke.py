@@ -11,8 +11,8 @@ from pathlib import Path
 
 import pytest
 
-from baselines.evaluation import EvalSpec, wilson_interval
-from baselines.experiments import Cell, CellMismatchError, CellStore, policy_settings, repair_jsonl
+from baselines.lab.evaluation import EvalSpec, wilson_interval
+from baselines.lab.experiments import Cell, CellMismatchError, CellStore, policy_settings, repair_jsonl
 from baselines.vo_mpc import VOMPC
 
 ROOT = Path(__file__).resolve().parents[1]

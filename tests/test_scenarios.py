@@ -5,7 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from vo_env.scenarios import circle, crossing, first_overlap, make_scenario, movers, random_pairs
+from vo_env.catalogue import make_scenario
+from vo_env.scenarios import circle, crossing, first_overlap, movers, random_pairs
 
 PAPER = {
     "paper1": ([(-4, 0), (-2, 2), (2, 2), (4, 0), (-2, -2), (2, -2)],

@@ -15,10 +15,10 @@ from scipy.optimize import linprog
 
 import vo_env
 from baselines.estimation import cv_horizon, cv_process_noise, measurement_noise
-from baselines.evaluation import run_episode
 from baselines.goal import GoalTracking
+from baselines.lab.evaluation import run_episode
+from baselines.lab.registry import make_policy
 from baselines.policy import Policy
-from baselines.registry import make_policy
 from baselines.shield import SHIELD_BRAKING_SHARE, ShieldedPolicy, ShieldWrapper, VOShield, project_2d
 from vo_env import Scenario
 from vo_env.dynamics import DoubleIntegrator

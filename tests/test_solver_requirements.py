@@ -37,7 +37,7 @@ def test_cvxpy_planner_without_clarabel_fails_at_construction(without):
 
 
 def test_registry_policy_without_daqp_fails_before_any_step(without):
-    from baselines.registry import make_policy
+    from baselines.lab.registry import make_policy
 
     without("daqp")
     for name in ("vo-mpc", "det-mpc", "goal+shield"):

@@ -9,9 +9,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import vo_env
-from baselines.evaluation import run_episode
 from baselines.lab.commands import stress as stress_cmd
-from baselines.registry import make_policy
+from baselines.lab.evaluation import run_episode
+from baselines.lab.registry import make_policy
 from vo_env.noise import NoiseSpec
 from vo_env.scenario_file import write_scenario_file
 from vo_env.scenarios import Scenario

@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 
 import vo_env
-from baselines.registry import make_policy
+from baselines.lab.registry import make_policy
 
 UPDATE_COMMAND = "python -m tests.test_trajectory_hashes --update"
 HASH_FILE = Path(__file__).parent / "data" / "trajectory_hashes.json"

@@ -19,8 +19,8 @@ import numpy as np
 import pytest
 
 import vo_env
-from baselines.evaluation import EvalSpec, summarize
-from baselines.experiments import Cell, CellStore, ResultsFileError, load_results, read_rows, row_problem
+from baselines.lab.evaluation import EvalSpec, summarize
+from baselines.lab.experiments import Cell, CellStore, ResultsFileError, load_results, read_rows, row_problem
 from vo_env import validation as check
 from vo_env.scenario_file import ScenarioFileError, load_scenario_file, scenario_from_dict
 from vo_env.scenarios import Scenario, first_overlap, random_pairs
@@ -177,8 +177,8 @@ def test_load_results_names_every_bad_line_and_a_damaged_gzip(tmp_path):
 
 
 def test_row_problem_accepts_the_rows_the_harness_writes():
-    from baselines.evaluation import run_episode
-    from baselines.registry import make_policy
+    from baselines.lab.evaluation import run_episode
+    from baselines.lab.registry import make_policy
 
     row = run_episode(vo_env.parallel_env("paper1", max_steps=5), make_policy("goal"), seed=0)
     row["episode"] = 0
@@ -192,7 +192,7 @@ def test_a_crafted_model_file_is_refused_before_anything_is_unpickled(tmp_path, 
     import pickle
 
     from agents.sb3_policy import TRUST_ENV, UntrustedModelError
-    from baselines.registry import make_policy
+    from baselines.lab.registry import make_policy
 
     monkeypatch.delenv(TRUST_ENV, raising=False)
     marker = tmp_path / "pwned"
@@ -386,8 +386,8 @@ def test_shield_errors_name_the_agent_and_the_problem():
 
 # ------------------------------------------------------------------------------ the VO-MPC
 def test_the_vo_mpc_falls_back_on_a_success_with_garbage_inputs(monkeypatch):
+    from baselines.lab.registry import make_policy
     from baselines.mpc_qp import QPSolution
-    from baselines.registry import make_policy
     from baselines.vo_mpc import UNUSABLE_STATUS, usable_solution
 
     env = vo_env.parallel_env("paper1")

@@ -12,7 +12,7 @@ from hypothesis import strategies as st
 
 import vo_env
 from baselines.estimation import cv_horizon, cv_process_noise
-from baselines.registry import make_policy
+from baselines.lab.registry import make_policy
 from baselines.vo_constraints import NeighborSet, gather_neighbors, separation_speed_cap
 from vo_env.noise import NoiseSpec
 

@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 
 import vo_env
-from baselines.evaluation import run_episode
+from baselines.lab.evaluation import run_episode
+from baselines.lab.registry import make_policy
 from baselines.mpc_qp import QPSolution
-from baselines.registry import make_policy
 from vo_env.scenarios import circle
 
 

@@ -109,6 +109,7 @@ from gymnasium.utils import seeding
 from pettingzoo import ParallelEnv
 
 from vo_env import validation as check
+from vo_env.catalogue import make_scenario, scenario_limits, scenario_uses_rng, scene_generator
 from vo_env.dynamics import DoubleIntegrator, Dynamics
 from vo_env.metrics import EpisodeStats
 from vo_env.noise import NoiseSpec, cholesky_psd
@@ -118,10 +119,6 @@ from vo_env.scenarios import (
     REWARD_WEIGHTS,
     RewardSpec,
     Scenario,
-    make_scenario,
-    scenario_limits,
-    scenario_uses_rng,
-    scene_generator,
 )
 from vo_env.sensing import nearest_neighbors
 from vo_env.simulator import World

@@ -1,6 +1,6 @@
 """PettingZoo registry ids for the built-in scenes, registered when :mod:`vo_env` is imported.
 
-Every scene ``NAME`` of :data:`vo_env.scenarios.SCENARIOS` gets ``vo_env/NAME-v0`` in both of
+Every scene ``NAME`` of :data:`vo_env.catalogue.SCENARIOS` gets ``vo_env/NAME-v0`` in both of
 PettingZoo's registries (PettingZoo >= 1.28; older releases have no registry and nothing is
 registered)::
 
@@ -20,8 +20,9 @@ from __future__ import annotations
 
 from typing import Any
 
+from vo_env.aec import env as aec_env
+from vo_env.catalogue import SCENARIOS
 from vo_env.env import VOParallelEnv
-from vo_env.scenarios import SCENARIOS
 
 __all__ = ["ENV_VERSION", "NAMESPACE", "env_id", "make_aec", "make_parallel", "register_envs"]
 
@@ -55,9 +56,7 @@ def make_parallel(scenario: str, max_cycles: int | None = None, **options: Any) 
 
 def make_aec(scenario: str, max_cycles: int | None = None, **options: Any):
     """The AEC version of :func:`make_parallel`: :func:`vo_env.env` (actions checked per agent)."""
-    import vo_env
-
-    return vo_env.env(scenario, **_options(max_cycles, options))
+    return aec_env(scenario, **_options(max_cycles, options))
 
 
 def register_envs() -> list[str]:

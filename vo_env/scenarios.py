@@ -5,6 +5,8 @@ A :class:`Scenario` is plain data. Generated scenarios (``circle``, ``random``, 
 of the environment reproduces them. The simulator does physics; the scenario decides starts,
 goals, radii, the reference trajectory, the goal tolerance, the reward weights and the step limit.
 
+The catalogue of named families (``SCENARIOS``, ``make_scenario``) is :mod:`vo_env.catalogue`.
+
 =========  ======  ===========================================================================
 name       agents  layout
 =========  ======  ===========================================================================
@@ -23,9 +25,7 @@ stress     2-64    a whole scene drawn from each reset seed (:mod:`vo_env.stress
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
 from dataclasses import dataclass, field, fields, replace
-from functools import partial
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -515,73 +515,3 @@ def _poisson_points(rng: np.random.Generator, n: int, half: float, clearance: fl
 def _distances(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """(len(a), len(b)) centre distances ``hypot(a_i - b_j)``, m."""
     return np.hypot(a[:, None, 0] - b[None, :, 0], a[:, None, 1] - b[None, :, 1])
-
-
-def _paper_builder(name: str, rng: np.random.Generator, **options) -> Scenario:
-    return paper(name, **options)
-
-
-#: Builders take (rng, **options) and return a Scenario.
-ScenarioBuilder = Callable[..., Scenario]
-
-SCENARIOS: dict[str, tuple[ScenarioBuilder, bool]] = {
-    # name: (builder(rng, **options), uses_rng)
-    **{key: (partial(_paper_builder, key), False) for key in PAPER_LAYOUTS},
-    "circle": (lambda rng, **o: circle(**o), False),
-    "random": (lambda rng, **o: random_pairs(rng=rng, **o), True),
-    "crossing": (lambda rng, **o: crossing(**o), False),
-    "movers": (lambda rng, **o: movers(rng=rng, **o), True),
-    "stress": (lambda rng, **o: _stress(rng, **o), True),
-}
-
-
-def _stress(rng: np.random.Generator, **options) -> Scenario:
-    from vo_env.stress import stress  # the family's own module (it imports this one)
-
-    return stress(rng, **options)
-
-
-#: Families whose scene comes from a generator of its own, seeded by the reset seed, so that the
-#: env's noise stream for a seed is the same as a scenario file of that scene gets (exact replays).
-OWN_SCENE_STREAM = frozenset({"stress"})
-_SCENE_STREAM_KEY = 0x5CE2E
-
-
-def scene_generator(name: str, seed: int | None, env_rng: np.random.Generator) -> np.random.Generator:
-    """The generator a seeded family draws its scene from at ``reset(seed)``.
-
-    ``env_rng`` itself for most families (their scene and noise share one stream); for
-    :data:`OWN_SCENE_STREAM`, a generator of its own keyed by ``seed`` (or, with no seed, by one
-    draw from ``env_rng``).
-    """
-    if name not in OWN_SCENE_STREAM:
-        return env_rng
-    entropy = int(seed) if seed is not None else int(env_rng.integers(2**63))
-    return np.random.default_rng([_SCENE_STREAM_KEY, entropy])
-
-
-def scenario_limits(name: str, **options) -> tuple[int, int] | None:
-    """(most agents, most obstacles) of a family whose team size changes with the seed, else None.
-
-    The environment sizes its agent list and state space by these (``stress`` only).
-    """
-    if name != "stress":
-        return None
-    from vo_env.stress import stress_limits
-
-    return stress_limits(**options)
-
-
-def make_scenario(name: str, rng: np.random.Generator | None = None, **options) -> Scenario:
-    """Build the named scenario; ``options`` go to its builder (``n_agents``, ``dt`` ...)."""
-    if name not in SCENARIOS:
-        raise ValueError(f"unknown scenario {name!r}; known: {', '.join(sorted(SCENARIOS))}")
-    builder, _ = SCENARIOS[name]
-    try:
-        return builder(rng if rng is not None else np.random.default_rng(0), **options)
-    except TypeError as exc:
-        raise ValueError(f"scenario {name!r}: bad option ({exc})") from None
-
-
-def scenario_uses_rng(name: str) -> bool:
-    return SCENARIOS[name][1]

@@ -412,7 +412,7 @@ class TimedPolicy(Policy):
 
     ``seconds[i]`` is the wall time (s) of call ``i`` and ``live[i]`` the number of agents it
     acted for; the records accumulate over episodes. Telemetry (``last_info``) is passed through,
-    so :func:`baselines.evaluation.run_episode` reports fallbacks and interventions as usual.
+    so :func:`baselines.lab.evaluation.run_episode` reports fallbacks and interventions as usual.
     """
 
     def __init__(self, policy: Policy) -> None:
@@ -554,8 +554,8 @@ def planner_job(job: PlannerJob) -> dict[str, Any]:
     peak RSS (MiB) of the process and ``error`` (None, or the exception's text if it crashed).
     """
     import vo_env
-    from baselines.evaluation import run_episode
-    from baselines.registry import make_policy
+    from baselines.lab.evaluation import run_episode
+    from baselines.lab.registry import make_policy
 
     options: dict[str, Any] = {"noise_scale": 1.0}
     if job.n_agents is not None:
@@ -717,7 +717,7 @@ def planner_benchmark(args: argparse.Namespace) -> BenchResult:
     """
     if args.episodes < 1 or args.cvxpy_steps < 0 or (args.steps is not None and args.steps < 1):
         raise SystemExit("--episodes and --steps must be >= 1, --cvxpy-steps >= 0")
-    from baselines.registry import make_policy
+    from baselines.lab.registry import make_policy
 
     horizon = make_policy("vo-mpc").horizon
     rows = [_run_planner_config(scenario, n, args) for scenario, n in _planner_configs(args)]
@@ -847,8 +847,8 @@ def shield_benchmark(args: argparse.Namespace) -> BenchResult:
     The variants' episodes are interleaved (seed by seed) so that both see the same machine load.
     """
     import vo_env
-    from baselines.evaluation import run_episode
     from baselines.goal import GoalTracking
+    from baselines.lab.evaluation import run_episode
     from baselines.shield import VOShield
 
     if args.episodes < 1 or args.predictive_horizon < 2 or (args.steps is not None and args.steps < 1):
@@ -935,7 +935,7 @@ def shield_benchmark(args: argparse.Namespace) -> BenchResult:
 
 
 # ----------------------------------------------------------------------------------------
-# sweep: episodes per second of baselines.evaluation.evaluate, serial vs processes vs Ray
+# sweep: episodes per second of baselines.lab.evaluation.evaluate, serial vs processes vs Ray
 
 #: "close to 2x" with 2 workers: at least this parallel efficiency (speed-up / workers).
 SWEEP_MIN_EFFICIENCY = 0.85
@@ -955,7 +955,7 @@ def _metrics(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
 
 @benchmark(
     "sweep",
-    "episodes per second of baselines.evaluation.evaluate: serial vs local processes vs Ray",
+    "episodes per second of baselines.lab.evaluation.evaluate: serial vs local processes vs Ray",
     arg("--policy", default="vo-mpc", help="a policy name (ppo:PATH: a pickle, see --trust-model)"),
     arg("--scenario", default="paper1"),
     arg("--n-agents", type=check.cli_int(1, check.MAX_AGENTS), default=None,
@@ -976,7 +976,7 @@ def sweep_benchmark(args: argparse.Namespace) -> BenchResult:
     runs on a cluster started beforehand, as a long sweep amortises it. The per-episode metrics
     of every backend are compared with the serial run's (timing keys left out).
     """
-    from baselines.evaluation import EvalSpec, evaluate
+    from baselines.lab.evaluation import EvalSpec, evaluate
 
     if args.episodes < 1 or args.workers < 2 or (args.steps is not None and args.steps < 1):
         raise SystemExit("--episodes and --steps must be >= 1, --workers >= 2")

@@ -34,8 +34,8 @@ from datetime import datetime, timezone
 from pathlib import Path
 
 from agents.sb3_policy import PICKLE_WARNING, TRUST_FLAG_HELP, trust_all_models
-from baselines.evaluation import EvalSpec, run_episode, summarize
-from baselines.experiments import Cell, CellMismatchError, CellStore, ResultsFileError
+from baselines.lab.evaluation import EvalSpec, run_episode, summarize
+from baselines.lab.experiments import Cell, CellMismatchError, CellStore, ResultsFileError
 from vo_env import plotting
 from vo_env import validation as check
 from vo_env.files import atomic_write_text

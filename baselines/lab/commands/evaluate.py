@@ -27,12 +27,12 @@ from datetime import datetime, timezone
 from pathlib import Path
 
 from agents.sb3_policy import PICKLE_WARNING, TRUST_FLAG_HELP, trust_all_models
-from baselines.evaluation import EvalSpec, evaluate, summarize
-from baselines.ray_backend import check_ray_address
-from baselines.registry import policy_names
+from baselines.lab.evaluation import EvalSpec, evaluate, summarize
+from baselines.lab.ray_backend import check_ray_address
+from baselines.lab.registry import policy_names
 from vo_env import validation as check
+from vo_env.catalogue import SCENARIOS
 from vo_env.files import atomic_write_json
-from vo_env.scenarios import SCENARIOS
 
 #: Most episodes (and local worker processes) one command runs.
 MAX_EPISODES, MAX_WORKERS = 10_000_000, 1024

@@ -25,7 +25,7 @@ Parts (``--only``, comma separated; default all):
   on a few collision-cone geometries.
 
 Resumable: each table episode is appended to ``cells/<cell>.jsonl`` as it finishes, and a
-re-run skips the saved episodes (see :mod:`baselines.experiments`); recorded episodes,
+re-run skips the saved episodes (see :mod:`baselines.lab.experiments`); recorded episodes,
 timing runs and calibration results are cached likewise. Ctrl-C keeps everything saved and
 rebuilds the report from it. The cell key hashes the policy, its options and the environment
 options (scenario, noise, step limit), so changed options never mix with old results.
@@ -64,8 +64,8 @@ from scipy.optimize import brentq
 from scipy.special import erf, erfinv, ndtr
 
 from agents.sb3_policy import PICKLE_WARNING, TRUST_FLAG_HELP, trust_all_models
-from baselines.evaluation import EvalSpec, one_blas_thread, run_episode, summarize, wilson_interval
-from baselines.experiments import Cell, CellMismatchError, CellStore, ResultsFileError, canonical
+from baselines.lab.evaluation import EvalSpec, one_blas_thread, run_episode, summarize, wilson_interval
+from baselines.lab.experiments import Cell, CellMismatchError, CellStore, ResultsFileError, canonical
 from vo_env import geometry, plotting
 from vo_env import validation as check
 from vo_env.files import atomic_write_json, atomic_write_text

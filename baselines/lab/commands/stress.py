@@ -30,9 +30,9 @@ import numpy as np
 
 import vo_env
 from agents.sb3_policy import TRUST_FLAG_HELP, trust_all_models
-from baselines.evaluation import EvalSpec, run_episode, wilson_interval
-from baselines.experiments import Cell, CellStore
-from baselines.registry import is_policy_name, policy_names
+from baselines.lab.evaluation import EvalSpec, run_episode, wilson_interval
+from baselines.lab.experiments import Cell, CellStore
+from baselines.lab.registry import is_policy_name, policy_names
 from vo_env import plotting
 from vo_env import validation as check
 from vo_env.files import atomic_write_json, atomic_write_text

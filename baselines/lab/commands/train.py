@@ -16,7 +16,7 @@ How it works, in one file (CleanRL style):
   (one shared network), handling agents that finish early; ``--total-timesteps`` therefore
   counts *agent*-steps (``n_envs * n_agents`` per env step);
 * every ``--eval-every`` agent-steps the current model is saved and evaluated with
-  ``baselines.evaluation.evaluate`` (the same code as ``vo-env evaluate``) on seeds
+  ``baselines.lab.evaluation.evaluate`` (the same code as ``vo-env evaluate``) on seeds
   ``eval_seed ..`` which training never uses (training envs are seeded from 10^9 on);
 * outputs in ``--out`` (default ``runs/<name>``): ``model.zip``, ``train.json`` (args, timing,
   evaluation history and the final evaluation), ``best_model.zip`` (best periodic evaluation),
@@ -55,7 +55,7 @@ import vo_env
 from agents.sb3_policy import ADAPTER_ATTR, trust_model_file
 from agents.vec_env import MultiAgentVecEnv
 from agents.wrappers import ObsScales, ScaleActions, ScaleObservations, observation_scale
-from baselines.evaluation import EvalSpec, evaluate, summarize
+from baselines.lab.evaluation import EvalSpec, evaluate, summarize
 from vo_env import validation as check
 from vo_env.files import atomic_write_json
 

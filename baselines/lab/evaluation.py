@@ -1,7 +1,6 @@
-"""Run policies on seeded episodes and summarise them (used by every script).
+"""Run policies on many seeded episodes, serially, in worker processes or on Ray, and summarise them.
 
-Episode ``e`` of a run with base seed ``S`` is reset with seed ``S + e``: any episode can be
-replayed alone, and serial and parallel runs give identical per-episode metrics.
+Episode ``e`` of a run with base seed ``S`` is reset with seed ``S + e`` (:func:`run_episode`).
 """
 
 from __future__ import annotations
@@ -9,18 +8,15 @@ from __future__ import annotations
 import math
 import multiprocessing as mp
 import sys
-import time
 from collections.abc import Callable, Iterable
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
 import vo_env
-from baselines.registry import make_policy
-
-#: A reported slack above this counts as a softened step (``softened`` in the episode row).
-SOFTENED_SLACK = 1e-6
+from baselines.lab.episodes import SOFTENED_SLACK, one_blas_thread, run_episode
+from baselines.lab.registry import make_policy
 
 
 @dataclass(frozen=True)
@@ -38,79 +34,8 @@ class EvalSpec:
         return make_policy(self.policy, **self.policy_options)
 
 
-def run_episode(env, policy, seed: int, log_markers: bool = False) -> dict[str, Any]:
-    """One seeded episode. Returns the env's episode metrics plus policy telemetry.
-
-    Telemetry: ``solve_ms_median`` / ``solve_ms_p90`` (policy wall time per agent per step,
-    ms), ``interventions`` and ``intervention_rate`` (when the policy reports ``intervened``),
-    ``fallbacks`` (steps x agents where the policy reported a fallback), ``max_slack``,
-    ``softened`` (steps x agents whose constraints were softened: slack > 1e-6).
-    """
-    observations, infos = env.reset(seed=seed)
-    policy.reset(env, seed=seed)
-    per_agent_ms: list[float] = []
-    interventions = fallbacks = softened = agent_steps = 0
-    reports_intervention = False
-    max_slack = 0.0
-    while env.agents:
-        t0 = time.perf_counter()
-        actions = policy.act(observations, infos)
-        elapsed = time.perf_counter() - t0
-        live = len(observations)
-        per_agent_ms.append(1e3 * elapsed / max(live, 1))
-        agent_steps += live
-        tele = policy.last_info
-        if tele:
-            flags = [t.get("intervened") for t in tele.values()]
-            if any(f is not None for f in flags):
-                reports_intervention = True
-                interventions += sum(bool(f) for f in flags)
-                if log_markers and env.episode_log is not None:
-                    mark = np.zeros(env.scenario.n_agents, dtype=bool)
-                    for a, t in tele.items():
-                        mark[env.agent_name_mapping[a]] = bool(t.get("intervened"))
-                    env.episode_log.mark("shield_intervened", mark)
-            fallbacks += sum(bool(t.get("fallback")) for t in tele.values())
-            slacks = [float(t.get("slack", 0.0)) for t in tele.values()]
-            max_slack = max([max_slack, *slacks])
-            softened += sum(x > SOFTENED_SLACK for x in slacks)
-        observations, _, _, _, infos = env.step(actions)
-        # PettingZoo returns the agents that just finished too; act only for live ones
-        live_agents = env.agents
-        if len(observations) != len(live_agents):
-            observations = {a: observations[a] for a in live_agents}
-            infos = {a: infos[a] for a in live_agents}
-    row = env.episode_summary()
-    row["seed"] = int(seed)
-    ms = np.asarray(per_agent_ms)
-    row["solve_ms_median"] = float(np.median(ms)) if len(ms) else None
-    row["solve_ms_p90"] = float(np.percentile(ms, 90)) if len(ms) else None
-    row["agent_steps"] = agent_steps
-    row["fallbacks"] = fallbacks
-    row["max_slack"] = max_slack
-    row["softened"] = softened
-    if reports_intervention:
-        row["interventions"] = interventions
-        row["intervention_rate"] = interventions / max(agent_steps, 1)
-    return row
-
-
 # --------------------------------------------------------------------- parallel workers
 _WORKER: dict[str, Any] = {}
-
-
-def one_blas_thread():
-    """Limit this process's BLAS (OpenBLAS/MKL) to one thread, from now on; as a context
-    manager (``with one_blas_thread():``), only inside the block.
-
-    W workers on W cores, each with a multi-threaded BLAS, oversubscribe the machine (NumPy's
-    OpenBLAS uses every core for the planner's larger products by default). Worker processes
-    call it once; the serial path of :func:`evaluate` and the timing of ``reproduce_paper.py``
-    use the block form, so the caller's process gets its setting back.
-    """
-    from threadpoolctl import threadpool_limits
-
-    return threadpool_limits(limits=1, user_api="blas")
 
 
 def _worker_init(spec: EvalSpec) -> None:
@@ -160,7 +85,7 @@ def evaluate(
 
     try:
         if backend == "ray":
-            from baselines.ray_backend import run_on_ray
+            from baselines.lab.ray_backend import run_on_ray
 
             for index, row in run_on_ray(spec, todo, workers, ray_address):
                 done(index, row)
@@ -242,4 +167,5 @@ def _finite(x: float) -> float | None:
     return x if math.isfinite(x) else None
 
 
-__all__ = ["EvalSpec", "asdict", "evaluate", "run_episode", "summarize", "wilson_interval"]
+__all__ = ["SOFTENED_SLACK", "EvalSpec", "evaluate", "one_blas_thread", "run_episode", "summarize",
+           "wilson_interval"]  # fmt: skip

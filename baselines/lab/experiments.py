@@ -1,8 +1,8 @@
-"""Resumable experiment cells: one :class:`~baselines.evaluation.EvalSpec` x seeded episodes.
+"""Resumable experiment cells: one :class:`~baselines.lab.evaluation.EvalSpec` x seeded episodes.
 
 A *cell* is a policy with its options on an environment with its options, run for
 ``episodes`` episodes with base seed ``seed`` (episode ``e`` uses seed ``seed + e``, as in
-:func:`baselines.evaluation.evaluate`). Every finished episode is appended, flushed, as one
+:func:`baselines.lab.evaluation.evaluate`). Every finished episode is appended, flushed, as one
 JSON line to ``<root>/<key>.jsonl``; the cell's identity is stored beside it in
 ``<root>/<key>.spec.json``. Running a cell again skips the episodes already saved, so an
 interrupted run (Ctrl-C, a killed session) resumes where it stopped, and a report can be
@@ -49,7 +49,7 @@ from datetime import datetime, timezone
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from baselines.evaluation import EvalSpec, evaluate
+from baselines.lab.evaluation import EvalSpec, evaluate
 from vo_env.files import append_jsonl, atomic_write_bytes, atomic_write_json
 
 if TYPE_CHECKING:

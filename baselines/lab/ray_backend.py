@@ -1,6 +1,6 @@
 """Run evaluation episodes as Ray tasks (optional: ``pip install 'vo-env[ray]'``).
 
-Each task builds its own environment and policy from the :class:`~baselines.evaluation.EvalSpec`
+Each task builds its own environment and policy from the :class:`~baselines.lab.evaluation.EvalSpec`
 and runs a chunk of episodes, so results equal the serial run's for the same seeds.
 """
 
@@ -72,7 +72,7 @@ def run_on_ray(spec, todo: list[tuple[int, int]], workers: int, address: str | N
 
 
 def _run_chunk(spec, items: list[tuple[int, int]]) -> list[tuple[int, dict]]:
-    from baselines.evaluation import one_blas_thread, run_episode
+    from baselines.lab.episodes import one_blas_thread, run_episode
 
     one_blas_thread()
     env, policy = spec.make_env(), spec.make_policy()
