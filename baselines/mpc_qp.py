@@ -28,7 +28,7 @@ and, for every slack ``l``, the Lagrange multipliers of the hard rows sharing it
 conditions). A row's multiplier is the marginal cost of raising its ``h`` by one unit, so it
 scales with the tracking error and inversely with how directly the inputs move ``g . x_k``
 (``dv_k/du = dt``, ``dp_k/du ~ k dt^2``). Measured on randomised feasible problems with unit
-normals (as :mod:`vo_env.geometry` returns), the default weights and ``dt = 0.05`` s, the
+normals (as :mod:`baselines.vo.geometry` returns), the default weights and ``dt = 0.05`` s, the
 largest per-slack sum was about 1.5e3 (velocity rows) and 2.9e3 (position rows) with tracking
 errors up to 3 m, and 3.5e3 / 8.6e3 with errors up to 10 m. ``DEFAULT_RHO = 1e5`` keeps a
 margin of at least 10 over that range; the penalty stays small enough against the quadratic

@@ -6,8 +6,8 @@ Given proposed inputs ``u_prop`` for every live agent, the shield returns::
 
 with exactly the rows of the VO-MPC: the same Kalman-filter neighbour tracking
 (:class:`~baselines.estimation.BatchTeamTracker`), neighbour selection
-(:func:`~baselines.vo_constraints.gather_neighbors`), row construction
-(:class:`~baselines.vo_constraints.VOConstraintBuilder`) and noise specification (the env's,
+(:func:`~baselines.vo.constraints.gather_neighbors`), row construction
+(:class:`~baselines.vo.constraints.VOConstraintBuilder`) and noise specification (the env's,
 unless ``noise`` is given). Rows say ``normal . v_i^k >= rhs`` (m/s) on the host velocity.
 
 One-step filter (``horizon=1``, default)
@@ -70,7 +70,7 @@ in both variants: the rows are softened with an exact L1 penalty, one slack per 
 the VO-MPC, so the returned action violates the rows as little as possible (the total violation
 is minimised first, then the distance to the proposal) and stays inside the input box. As in
 the VO-MPC each neighbour's slacks are weighted by ``clip(slack_urgency / gap, 1, 20)``
-(:func:`~baselines.vo_constraints.urgency_weights`), so the nearest neighbours' rows are the
+(:func:`~baselines.vo.constraints.urgency_weights`), so the nearest neighbours' rows are the
 last given up (ppo+shield:ppo_circle6, noise 1, seeds 0-99: circle6 7 -> 5 collisions, closest
 0.054 -> 0.150 m; movers6 8 -> 6). The
 agent reports ``fallback=True`` and the largest slack in ``slack``. Only if the solver itself
@@ -110,10 +110,9 @@ from baselines.mpc_qp import (
     require_solver,
     speed_cap_bounds,
 )
-from baselines.neighbors import NeighborPipeline
 from baselines.policy import Policy
 from baselines.tracking import TRACKER_KINDS, optional_psd, tracker_settings
-from baselines.vo_constraints import (
+from baselines.vo.constraints import (
     DEFAULT_BARRIER_BRAKING,
     DEFAULT_BARRIER_DELTA,
     DEFAULT_HEAD_ON_BAND,
@@ -132,6 +131,7 @@ from baselines.vo_constraints import (
     separation_speed_cap,
     urgency_weights,
 )
+from baselines.vo.neighbors import NeighborPipeline
 from vo_env.noise import NoiseSpec
 from vo_env.validation import number
 
@@ -218,7 +218,7 @@ class VOShield:
     Args:
         delta, mode, kappa_cov, time_horizon, safety_margin, position_uncertainty,
             responsibility: the VO rows, as in :class:`baselines.vo_mpc.VOMPC` (see
-            :class:`baselines.vo_constraints.VOConstraintBuilder`). ``time_horizon`` (s)
+            :class:`baselines.vo.constraints.VOConstraintBuilder`). ``time_horizon`` (s)
             defaults to :data:`SHIELD_TIME_HORIZON` (1 s) for the one-step filter and
             :data:`PREDICTIVE_TIME_HORIZON` (0.5 s) for the predictive one.
         sensing_radius: only neighbours whose estimated centre is this close count, m.
@@ -238,7 +238,7 @@ class VOShield:
             after the first one small).
         braking_share: the speed-and-separation cap (one-step filter: rows ``lo <= v_1 <= hi``
             per axis; predictive: the same test of the proposal, ``QPData.v_cap`` on the plan;
-            :func:`~baselines.vo_constraints.separation_speed_cap`,
+            :func:`~baselines.vo.constraints.separation_speed_cap`,
             relaxed to braking at 90% of the bound; default :data:`SHIELD_BRAKING_SHARE`, 0.4;
             0 leaves the cap out, and with it the sight limit).
         sight_limit: also cap every agent, whatever it sees, at the speed that stops it within
@@ -257,7 +257,7 @@ class VOShield:
             them (ppo+shield:ppo_circle6 on movers6, 100 seeds: the same 5 collisions with 0,
             0.5 and 1 s); it matters in crowds larger than K + 1, where it is not measured.
         barrier: add one braking-distance barrier row per neighbour
-            (:func:`~baselines.vo_constraints.braking_barrier_rows`; see "Braking barrier" in the
+            (:func:`~baselines.vo.constraints.braking_barrier_rows`; see "Braking barrier" in the
             module docstring). Default None: on for the one-step filter; the predictive filter
             does not take it (True with ``horizon > 1`` is an error).
         barrier_braking: the barrier's deceleration as a share of the input bound, in (0, 1]

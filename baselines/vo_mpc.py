@@ -42,10 +42,9 @@ from scipy.special import ndtri
 
 from baselines.estimation import DEFAULT_ACCEL_PSD
 from baselines.mpc_qp import CvxpyTrackingQP, DenseTrackingQP, QPData, require_solver
-from baselines.neighbors import NeighborPipeline
 from baselines.policy import Policy
 from baselines.tracking import TRACKER_KINDS, optional_psd, tracker_settings
-from baselines.vo_constraints import (
+from baselines.vo.constraints import (
     DEFAULT_BARRIER_BRAKING,
     DEFAULT_BARRIER_DELTA,
     DEFAULT_BRAKING_SHARE,
@@ -67,6 +66,7 @@ from baselines.vo_constraints import (
     separation_speed_cap,
     urgency_weights,
 )
+from baselines.vo.neighbors import NeighborPipeline
 from vo_env.noise import NoiseSpec
 from vo_env.validation import number
 
@@ -90,7 +90,7 @@ class MPCBase(Policy):
         sensing_radius: only neighbours whose estimated centre is this close count, m.
         max_neighbors: K, the number of neighbours constrained per agent.
         neighbor_lookahead: s; the K neighbours are those that come closest within this time at
-            their current estimated velocities (:func:`vo_env.geometry.closest_approach`);
+            their current estimated velocities (:func:`baselines.vo.geometry.closest_approach`);
             0: the K nearest now.
         solver: ``"dense"`` (condensed QP + DAQP, default) or ``"cvxpy"`` (CVXPY + Clarabel).
         tracker: ``"batch"`` (vectorised KF, default) or ``"filterpy"`` (one filterpy KF each).
@@ -355,20 +355,20 @@ class VOMPC(MPCBase):
         passive_position_delta: the same toward neighbours that do not avoid (movers, finished
             agents, and with ``take_over_softened`` agents taken over: every neighbour the host
             alone must clear; default 0.003,
-            :data:`~baselines.vo_constraints.DEFAULT_PASSIVE_POSITION_DELTA`; None: ``position_delta``).
+            :data:`~baselines.vo.constraints.DEFAULT_PASSIVE_POSITION_DELTA`; None: ``position_delta``).
         neighbor_lookahead: s, the K neighbours constrained are those that come closest within
-            this time (default 0.5 s, :data:`~baselines.vo_constraints.DEFAULT_NEIGHBOR_LOOKAHEAD`;
+            this time (default 0.5 s, :data:`~baselines.vo.constraints.DEFAULT_NEIGHBOR_LOOKAHEAD`;
             0: the K nearest, as the paper and the deterministic MPC).
         braking_share: speed-and-separation cap (default 0.5; 0 disables): while a neighbour is
             ahead (within 60 degrees of the heading) at an estimated surface gap g, each axis of
             the planned velocity is capped at ``sqrt(2 braking_share a_max g)``, the speed from
             which braking at that share of the input bound stops short of where the neighbour
-            is (:func:`~baselines.vo_constraints.separation_speed_cap`). The cap is a hard bound
+            is (:func:`~baselines.vo.constraints.separation_speed_cap`). The cap is a hard bound
             (never softened, relaxed only to what braking reaches), so an agent cannot sprint
             into a crowd whose VO rows it can no longer all meet (circle24, README).
         take_over_softened: toward a neighbour whose plan was softened on the previous step
             (largest slack above :data:`SOFTENED_SLACK`, or a solver fallback) take the full
-            correction instead of the reciprocal share (:func:`~baselines.vo_constraints.
+            correction instead of the reciprocal share (:func:`~baselines.vo.constraints.
             take_over_from`; the shield's default). Off by default, from 100-seed cells (noise
             0.25 / 1 / 4): it removed the two circle24 crowd contacts of the K-nearest default (seed 7 at
             0.25: 0.175 -> 0.253 m; seed 92 at 4: 0.173 -> 0.370 m) but made others, 2 / 0 / 3
@@ -468,7 +468,7 @@ class VOMPC(MPCBase):
 
 
     def _barrier_rows(self, host, radius, nb):
-        """(A, K, N, 2) normals and (A, K, N) rhs of :func:`~baselines.vo_constraints.braking_barrier`
+        """(A, K, N, 2) normals and (A, K, N) rhs of :func:`~baselines.vo.constraints.braking_barrier`
         on the plan's velocity at steps 1..N, from the previous plan and the neighbour predictions."""
         q = float(ndtri(1.0 - self.barrier_delta))
         return braking_barrier(host[:, None, 1:, :2], host[:, None, 1:, 2:], radius[:, None, None],

@@ -17,6 +17,7 @@ functions (a lazy import is still a dependency).
 from __future__ import annotations
 
 import ast
+import importlib
 from pathlib import Path
 
 import pytest
@@ -96,3 +97,9 @@ def test_the_checker_sees_a_violation(tmp_path, monkeypatch):
 @pytest.mark.parametrize("package", PACKAGES)
 def test_every_package_is_in_the_graph(package):
     assert any(m.split(".")[0] == package for m in graph())
+
+
+@pytest.mark.parametrize("module", sorted(m for m in graph() if not m.startswith("scripts")))
+def test_every_module_imports(module):
+    """Every module of the packages imports (a moved module leaves no dangling import behind)."""
+    importlib.import_module(module)

@@ -1,4 +1,4 @@
-"""The braking-distance barrier rows (vo_constraints.braking_barrier_rows) and the shield's use of them."""
+"""The braking-distance barrier rows (baselines.vo.constraints) and the shield's use of them."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from baselines.shield import VOShield
-from baselines.vo_constraints import NeighborSet, braking_barrier_rows
+from baselines.vo.constraints import NeighborSet, braking_barrier_rows
 from tests.test_shield import A_MAX, fake_env, scene_infos
 from vo_env.noise import NoiseSpec
 

@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 
-from vo_env.metrics import EpisodeStats, close_pairs
+from vo_env.metrics import EpisodeStats, clearance, close_pairs, pairwise_distances
 
 
 def test_collision_events_min_distance_and_time_to_goal():
@@ -50,3 +52,33 @@ def test_close_pairs_large_team_matches_brute_force():
     full[140:, 140:] = np.inf
     np.fill_diagonal(full, np.inf)
     assert dmin == pytest.approx(full.min())
+
+
+
+# ---------------------------------------------------------------- pairwise metrics
+def test_pairwise_distances_and_clearance() -> None:
+    pos = np.array([[0.0, 0.0], [3.0, 4.0], [0.0, 1.0]])
+    dist = pairwise_distances(pos)
+    expected = np.array(
+        [[np.inf, 5.0, 1.0], [5.0, np.inf, math.sqrt(18)], [1.0, math.sqrt(18), np.inf]]
+    )
+    np.testing.assert_allclose(dist, expected)
+    radii = np.array([0.5, 1.0, 0.6])
+    clr = clearance(pos, radii)
+    np.testing.assert_allclose(clr[0, 1], 3.5)
+    np.testing.assert_allclose(clr[0, 2], -0.1)  # overlapping -> negative
+    assert np.all(np.isinf(np.diag(clr)))
+    np.testing.assert_allclose(clr, clr.T)
+    np.testing.assert_allclose(clearance(pos, 0.5)[0, 1], 4.0)  # scalar radius
+
+
+def test_pairwise_batched() -> None:
+    rng = np.random.default_rng(1)
+    pos = rng.normal(size=(2, 5, 2))
+    dist = pairwise_distances(pos)
+    assert dist.shape == (2, 5, 5)
+    for b in range(2):
+        for i in range(5):
+            for j in range(5):
+                want = np.inf if i == j else np.linalg.norm(pos[b, i] - pos[b, j])
+                assert dist[b, i, j] == pytest.approx(want)

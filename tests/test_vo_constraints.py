@@ -1,4 +1,4 @@
-"""baselines/vo_constraints.py: neighbour gathering against a plain loop; the speed-and-separation cap
+"""baselines/vo/constraints.py: neighbour gathering against a plain loop; the speed-and-separation cap
 (hand-worked cases and properties)."""
 
 from __future__ import annotations
@@ -13,7 +13,7 @@ from hypothesis import strategies as st
 import vo_env
 from baselines.estimation import cv_horizon, cv_process_noise
 from baselines.lab.registry import make_policy
-from baselines.vo_constraints import NeighborSet, gather_neighbors, separation_speed_cap
+from baselines.vo.constraints import NeighborSet, gather_neighbors, separation_speed_cap
 from vo_env.noise import NoiseSpec
 
 
@@ -140,7 +140,7 @@ def test_passive_position_delta_inflates_only_toward_neighbours_that_do_not_avoi
     """Mirror-image neighbours ahead, one active and one passive: the passive risk level changes
     only the passive neighbour's row, and a smaller one widens its cone, so the host's planned
     velocity misses that row by more."""
-    from baselines.vo_constraints import VOConstraintBuilder
+    from baselines.vo.constraints import VOConstraintBuilder
 
     nb = neighbours([[1.0, 0.3], [1.0, -0.3]], [0.1, 0.1])  # both ahead of the host
     nb.active[0, 1] = False
@@ -221,7 +221,7 @@ def test_passive_time_horizon_keeps_a_movers_cone_and_leaves_agents_rows_alone()
     """A disc 1.5 m dead ahead of a host planned at 1 m/s: contact in (1.5 - 0.2) / 1 = 1.3 s.
     Cones truncated at 0.5 s allow that velocity (the row holds); a 2 s passive horizon forbids
     it when the disc does not avoid, and changes nothing when it is an agent that does."""
-    from baselines.vo_constraints import VOConstraintBuilder
+    from baselines.vo.constraints import VOConstraintBuilder
 
     host = np.zeros((1, 2, 4))
     host[0, :, 2] = 1.0

@@ -170,7 +170,7 @@ def test_neighbour_ranking_and_passive_risk_defaults(monkeypatch):
     """The VO-MPC ranks neighbours with a 0.5 s look-ahead from the hosts' measured velocities and
     uses 0.003 toward passive neighbours (both recorded in settings); the paper-literal variant
     and the deterministic MPC keep the K nearest and record neither."""
-    import baselines.neighbors as neighbors
+    import baselines.vo.neighbors as neighbors
 
     settings = make_policy("vo-mpc").settings()
     assert settings["neighbor_lookahead"] == 0.5 and settings["passive_position_delta"] == 0.003

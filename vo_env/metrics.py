@@ -17,7 +17,6 @@ from functools import lru_cache
 import numpy as np
 from scipy.spatial import cKDTree
 
-from vo_env.geometry import pairwise_distances
 from vo_env.sensing import BRUTE_FORCE_MAX
 
 #: For teams larger than BRUTE_FORCE_MAX, clearances are computed exactly only for pairs
@@ -28,6 +27,28 @@ CLEARANCE_HORIZON = 1.0
 #: The kinds a collision is counted under (``summary()["collisions_by_kind"]``).
 COLLISION_KINDS = ("agent-agent", "agent-mover", "agent-static", "mover-parked")
 
+
+
+def pairwise_distances(positions: np.ndarray) -> np.ndarray:
+    """Centre distances (m) between agents at ``positions`` (..., n, 2); (..., n, n), diag +inf."""
+    pos = np.asarray(positions, dtype=float)
+    if pos.shape[-1:] != (2,):
+        raise ValueError(f"positions must have shape (..., n, 2), got {pos.shape}")
+    diff = pos[..., None, :, :] - pos[..., :, None, :]
+    dist = np.hypot(diff[..., 0], diff[..., 1])
+    n = pos.shape[-2]
+    dist[..., np.arange(n), np.arange(n)] = np.inf
+    return dist
+
+
+def clearance(positions: np.ndarray, radii: np.ndarray) -> np.ndarray:
+    """Surface gaps ``|p_i - p_j| - r_i - r_j`` (m), (..., n, n), diagonal +inf; < 0 = collision.
+
+    ``positions`` (..., n, 2), ``radii`` (..., n) or scalar.
+    """
+    dist = pairwise_distances(positions)
+    rad = np.broadcast_to(np.asarray(radii, dtype=float), dist.shape[:-1])
+    return dist - rad[..., :, None] - rad[..., None, :]
 
 def close_pairs(
     positions: np.ndarray, radii: np.ndarray, n_agents: int, margin: float

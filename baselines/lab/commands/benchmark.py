@@ -46,10 +46,10 @@ from typing import Any
 import numpy as np
 
 from agents.sb3_policy import TRUST_FLAG_HELP, trust_all_models
+from baselines.lab.provenance import cpu_model, daqp_build
 from baselines.policy import Policy
 from vo_env import validation as check
 from vo_env.files import atomic_write_json
-from vo_env.provenance import cpu_model, daqp_build
 
 DEFAULT_DIR = Path("results/benchmarks")
 

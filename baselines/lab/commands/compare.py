@@ -34,12 +34,12 @@ from datetime import datetime, timezone
 from pathlib import Path
 
 from agents.sb3_policy import PICKLE_WARNING, TRUST_FLAG_HELP, trust_all_models
+from baselines.lab import plotting
 from baselines.lab.evaluation import EvalSpec, run_episode, summarize
 from baselines.lab.experiments import Cell, CellMismatchError, CellStore, ResultsFileError
-from vo_env import plotting
+from baselines.lab.provenance import cpu_model
 from vo_env import validation as check
 from vo_env.files import atomic_write_text
-from vo_env.provenance import cpu_model
 
 MODELS = Path("models")  # the shipped models, relative to where the comparison is run
 SCENARIOS = {

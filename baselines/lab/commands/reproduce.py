@@ -64,12 +64,13 @@ from scipy.optimize import brentq
 from scipy.special import erf, erfinv, ndtr
 
 from agents.sb3_policy import PICKLE_WARNING, TRUST_FLAG_HELP, trust_all_models
+from baselines.lab import plotting
 from baselines.lab.evaluation import EvalSpec, one_blas_thread, run_episode, summarize, wilson_interval
 from baselines.lab.experiments import Cell, CellMismatchError, CellStore, ResultsFileError, canonical
-from vo_env import geometry, plotting
+from baselines.lab.provenance import cpu_model
+from baselines.vo import geometry
 from vo_env import validation as check
 from vo_env.files import atomic_write_json, atomic_write_text
-from vo_env.provenance import cpu_model
 
 PARTS = ("figures", "table", "scenes", "timing", "calibration")
 FIGURE_SCENARIOS = ("paper1", "paper2", "paper3", "paper4")
@@ -915,12 +916,13 @@ def section_calibration(cfg: Config, figdir: Path) -> tuple[list[str], dict | No
     n = data["config"]["samples"]
     lines.append(
         f"For each geometry (relative position p_ij, combined radius r = {CAL_RADIUS} m, nominal relative "
-        "velocity) the one-sided row is chosen by the side rule (`vo_env.geometry.choose_side`), and the "
+        "velocity) the one-sided row is chosen by the side rule (`baselines.vo.geometry.choose_side`), "
+        "and the "
         "mean of v_ij ~ N(mean, S) is placed exactly on its tightened boundary: mean = v_nom + (kappa - "
-        "N.v_nom) N, so N.mean = kappa with kappa from `vo_env.geometry.kappa(N, S, delta)` (erfinv). "
+        "N.v_nom) N, so N.mean = kappa with kappa from `baselines.vo.geometry.kappa(N, S, delta)` (erfinv). "
         f"S = {np.array(CAL_COV).tolist()} (m/s)^2 (anisotropic). {n} samples per case (common random "
         "numbers for both kappas); counted: the half-plane violation N.v_ij <= 0 (should equal delta) "
-        "and membership of the collision cone (`vo_env.geometry.in_cone`, should be <= delta). The "
+        "and membership of the collision cone (`baselines.vo.geometry.in_cone`, should be <= delta). The "
         "same with the authors' code's kappa_erf = sqrt(2 N'SN) erf(1 - 2 delta). 'exact' is "
         "Phi(-kappa / sqrt(N'SN)). Brackets: 95% Wilson intervals."
     )

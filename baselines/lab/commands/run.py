@@ -21,9 +21,9 @@ import sys
 from pathlib import Path
 
 from agents.sb3_policy import PICKLE_WARNING, TRUST_FLAG_HELP, trust_all_models
+from baselines.lab import plotting
 from baselines.lab.evaluation import EvalSpec, run_episode
 from baselines.lab.registry import policy_names
-from vo_env import plotting
 from vo_env import validation as check
 from vo_env.catalogue import SCENARIOS
 from vo_env.files import atomic_write_json

@@ -30,15 +30,15 @@ import numpy as np
 
 import vo_env
 from agents.sb3_policy import TRUST_FLAG_HELP, trust_all_models
+from baselines.lab import plotting
 from baselines.lab.evaluation import EvalSpec, run_episode, wilson_interval
 from baselines.lab.experiments import Cell, CellStore
+from baselines.lab.provenance import cpu_model
 from baselines.lab.registry import is_policy_name, policy_names
-from vo_env import plotting
 from vo_env import validation as check
 from vo_env.files import atomic_write_json, atomic_write_text
 from vo_env.metrics import COLLISION_KINDS
 from vo_env.noise import MIN_TRUNCATION
-from vo_env.provenance import cpu_model
 from vo_env.scenario_file import write_scenario_file
 from vo_env.stress import STRESS_VERSION
 

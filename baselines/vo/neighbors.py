@@ -1,11 +1,11 @@
 """The perception shared by the VO-MPC and the shield: who the neighbours are and where they go.
 
 Each step, :meth:`NeighborPipeline.step` feeds the hosts' measurements to the Kalman filters
-(:func:`~baselines.vo_constraints.feed_tracker`), gathers each host's K most pressing
+(:func:`~baselines.vo.constraints.feed_tracker`), gathers each host's K most pressing
 neighbours within the sensing radius with their constant-velocity predictions over the
-horizon (:func:`~baselines.vo_constraints.gather_neighbors`) and, with ``take_over_softened``,
+horizon (:func:`~baselines.vo.constraints.gather_neighbors`) and, with ``take_over_softened``,
 counts neighbours whose own plan was softened on the previous step as not avoiding
-(:func:`~baselines.vo_constraints.take_over_from`). The planner and the shield differ only in
+(:func:`~baselines.vo.constraints.take_over_from`). The planner and the shield differ only in
 what they do with the result (their own cost and rows).
 """
 
@@ -15,7 +15,7 @@ import numpy as np
 
 from baselines.estimation import cv_horizon, cv_process_noise
 from baselines.tracking import make_team_tracker
-from baselines.vo_constraints import NeighborSet, feed_tracker, gather_neighbors, take_over_from
+from baselines.vo.constraints import NeighborSet, feed_tracker, gather_neighbors, take_over_from
 from vo_env.noise import NoiseSpec
 
 

@@ -34,12 +34,10 @@ from scipy.special import erfcinv
 __all__ = [
     "Cone",
     "choose_side",
-    "clearance",
     "closest_approach",
     "collision_cone",
     "in_cone",
     "kappa",
-    "pairwise_distances",
     "ray_hits_disc",
     "side_normal",
     "truncated_half_plane",
@@ -298,26 +296,6 @@ def side_normal(cone: Cone, side: ArrayLike) -> FloatArray:
     if not np.all((sd == 1) | (sd == 2)):
         raise ValueError(f"side must be 1 or 2, got {np.unique(sd)}")
     return np.where((sd == 1)[..., None], cone.n1, cone.n2)
-
-
-def pairwise_distances(positions: ArrayLike) -> FloatArray:
-    """Centre distances (m) between agents at ``positions`` (..., n, 2); (..., n, n), diag +inf."""
-    pos = _as_vec(positions, "positions")
-    diff = pos[..., None, :, :] - pos[..., :, None, :]
-    dist = np.hypot(diff[..., 0], diff[..., 1])
-    n = pos.shape[-2]
-    dist[..., np.arange(n), np.arange(n)] = np.inf
-    return dist
-
-
-def clearance(positions: ArrayLike, radii: ArrayLike) -> FloatArray:
-    """Surface gaps ``|p_i - p_j| - r_i - r_j`` (m), (..., n, n), diagonal +inf; < 0 = collision.
-
-    ``positions`` (..., n, 2), ``radii`` (..., n) or scalar.
-    """
-    dist = pairwise_distances(positions)
-    rad = np.broadcast_to(np.asarray(radii, dtype=float), dist.shape[:-1])
-    return dist - rad[..., :, None] - rad[..., None, :]
 
 
 def velocity_constraint(

@@ -1,4 +1,4 @@
-"""Tests for vo_env.geometry: hand-worked cones, properties, degenerate cases, chance constraint."""
+"""Tests for baselines.vo.geometry: hand-worked cones, properties, degenerate cases, chance constraint."""
 
 from __future__ import annotations
 
@@ -11,15 +11,13 @@ from hypothesis import strategies as st
 from scipy.special import erf
 from scipy.stats import norm
 
-from vo_env.geometry import (
+from baselines.vo.geometry import (
     Cone,
     choose_side,
-    clearance,
     closest_approach,
     collision_cone,
     in_cone,
     kappa,
-    pairwise_distances,
     ray_hits_disc,
     side_normal,
     truncated_half_plane,
@@ -533,35 +531,6 @@ def test_one_sided_bounds_probability_in_cone() -> None:
     se = math.sqrt(delta * (1 - delta) / 100_000)
     assert p_in <= p_half
     assert p_half < delta + 3 * se
-
-
-# ---------------------------------------------------------------- pairwise metrics
-def test_pairwise_distances_and_clearance() -> None:
-    pos = np.array([[0.0, 0.0], [3.0, 4.0], [0.0, 1.0]])
-    dist = pairwise_distances(pos)
-    expected = np.array(
-        [[np.inf, 5.0, 1.0], [5.0, np.inf, math.sqrt(18)], [1.0, math.sqrt(18), np.inf]]
-    )
-    np.testing.assert_allclose(dist, expected)
-    radii = np.array([0.5, 1.0, 0.6])
-    clr = clearance(pos, radii)
-    np.testing.assert_allclose(clr[0, 1], 3.5)
-    np.testing.assert_allclose(clr[0, 2], -0.1)  # overlapping -> negative
-    assert np.all(np.isinf(np.diag(clr)))
-    np.testing.assert_allclose(clr, clr.T)
-    np.testing.assert_allclose(clearance(pos, 0.5)[0, 1], 4.0)  # scalar radius
-
-
-def test_pairwise_batched() -> None:
-    rng = np.random.default_rng(1)
-    pos = rng.normal(size=(2, 5, 2))
-    dist = pairwise_distances(pos)
-    assert dist.shape == (2, 5, 5)
-    for b in range(2):
-        for i in range(5):
-            for j in range(5):
-                want = np.inf if i == j else np.linalg.norm(pos[b, i] - pos[b, j])
-                assert dist[b, i, j] == pytest.approx(want)
 
 
 def test_truncated_half_plane_reuses_a_precomputed_cone_bit_for_bit():

@@ -1,4 +1,4 @@
-"""Tests for vo_env.plotting: files decode as non-blank images, the GIF's frame count, the
+"""Tests for baselines.lab.plotting: files decode as non-blank images, the GIF's frame count, the
 pairwise-distance helper against brute force, distance vs clearance, and markers."""
 
 from __future__ import annotations
@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from vo_env import plotting
+from baselines.lab import plotting
 from vo_env.rendering import agent_colors
 
 DT = 0.05

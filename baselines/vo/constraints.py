@@ -6,7 +6,7 @@ Given each host's predicted trajectory and its neighbours' Kalman predictions, e
 
 where, for neighbour j at step k, ``normal`` is the outward normal of the (optionally
 time-truncated) collision cone of ``p_ij^k`` with the inflated radius, and
-``rhs = normal . v_j^k + offset + kappa`` (docs/design.md s.3; :mod:`vo_env.geometry`).
+``rhs = normal . v_j^k + offset + kappa`` (docs/design.md s.3; :mod:`baselines.vo.geometry`).
 
 Everything is vectorised over (hosts A, neighbour slots K, steps N); neighbour slots are padded
 and masked, so the cost per agent does not grow with the team size.
@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from vo_env.geometry import (
+from baselines.vo.geometry import (
     Cone,
     choose_side,
     closest_approach,
@@ -125,7 +125,7 @@ def gather_neighbors(
 
     Neighbours are ranked by the closest centre distance they come to within ``lookahead``
     seconds, both moving at their current (estimated) velocities
-    (:func:`vo_env.geometry.closest_approach`); ``lookahead = 0`` ranks by distance now (the K nearest).
+    (:func:`baselines.vo.geometry.closest_approach`); ``lookahead = 0`` ranks by distance now (the K nearest).
 
     Args:
         estimates: the tracker's ``all_estimates()``: observers (T,), targets (T,), means (T, 4),
