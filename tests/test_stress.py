@@ -252,3 +252,24 @@ def test_the_failure_corpus_is_the_stress_family_and_replays_its_failure(name, s
     np.testing.assert_array_equal(env.scenario.obstacle_velocities, saved.obstacle_velocities)
     row = run_episode(vo_env.parallel_env(scenario_file=DATA / name), make_policy("vo-mpc"), seed=seed)
     assert row["collisions_by_kind"] == kinds
+
+
+#: Unseen stress scenes (report seeds) where the one-step shield without its braking barrier
+#: lets the goal tracker collide and the default shield does not.
+BARRIER_FIXES = [
+    ("shield_seed10072.yaml", 10072, "agent-mover"),
+    ("shield_seed10091.yaml", 10091, "agent-static"),
+]
+
+
+@pytest.mark.parametrize("name, seed, kind", BARRIER_FIXES)
+def test_the_braking_barrier_fixes_these_shield_failures(name, seed, kind):
+    env = vo_env.parallel_env("stress")
+    env.reset(seed=seed)
+    np.testing.assert_array_equal(env.scenario.starts, vo_env.load_scenario_file(DATA / name).starts)
+    plain = run_episode(vo_env.parallel_env(scenario_file=DATA / name, noise_scale=1.0),
+                        make_policy("goal+shield", barrier=False), seed=seed)  # fmt: skip
+    assert plain["collisions_by_kind"][kind] > 0
+    env = vo_env.parallel_env(scenario_file=DATA / name, noise_scale=1.0)
+    row = run_episode(env, make_policy("goal+shield"), seed=seed)
+    assert row["collisions"] == 0 and row["goal_reached"]
