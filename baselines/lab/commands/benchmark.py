@@ -856,9 +856,14 @@ def shield_benchmark(args: argparse.Namespace) -> BenchResult:
     env_options: dict[str, Any] = {"noise_scale": 1.0}
     if args.steps is not None:
         env_options["max_steps"] = args.steps
-    variants = {"one-step": 1, "predictive": args.predictive_horizon}
+    # name -> (horizon, shield options): the default one-step filter, the same without its
+    # braking barrier (what the barrier costs), and the predictive filter
+    settings = {"one-step": (1, {}), "one-step, no barrier": (1, {"barrier": False}),
+                "predictive": (args.predictive_horizon, {})}  # fmt: skip
+    variants = {name: horizon for name, (horizon, _) in settings.items()}
     envs = {name: vo_env.parallel_env(args.scenario, **env_options) for name in variants}
-    policies = {name: ShieldTiming(GoalTracking(), VOShield(horizon=h)) for name, h in variants.items()}
+    policies = {name: ShieldTiming(GoalTracking(), VOShield(horizon=h, **opts))
+                for name, (h, opts) in settings.items()}  # fmt: skip
     episodes: dict[str, list[dict[str, Any]]] = {name: [] for name in variants}
     for e in range(args.episodes):
         for name in variants:
