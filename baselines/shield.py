@@ -23,20 +23,15 @@ Reciprocal share (``responsibility < 1``, default 0.5 as in the VO-MPC)
     its *current* (measured) velocity ``v0``, ORCA's choice, not from the proposal's velocity
     (the VO-MPC measures it from its previous plan). Measured from the proposal, a policy that
     keeps pushing into the cone would move its own half-way target with every step, and the
-    filtered velocity would settle inside the cone: on ``paper4`` (noise 1, 40 episodes) that
-    gave 7 episodes with collisions, measured from ``v0`` none.
+    filtered velocity would settle inside the cone (evidence: docs/results.md s.14).
 
     A neighbour that the shield itself had to soften on the previous call (no input met its
     rows: it is not doing its share) gets the full correction instead, as obstacles and finished
     agents do (``take_over_softened``, default on). Without it, two agents that meet in a crowd
     each wait for the other's half while one of them is softened, and close in at the
-    reciprocal rate: ppo_mix_hold (trained without the shield) on circle6, seed 68, closed from
-    0.72 m at 2.9 m/s to contact (0.152 m) with both softened for 8 steps (34-41). The shield filters
-    the whole team in one call, so this is its own telemetry of the previous step (a
-    decentralised deployment would broadcast one bit per agent). Measured with the one-step
-    filter (noise 1, seeds 0-99, collisions on circle6 / crossing8 / movers6, README):
-    ppo+shield:ppo_mix_hold 1 / 0 / 0 -> 0 / 0 / 0, ppo+shield:ppo_circle6_hold 1 / 0 / 4 ->
-    0 / 0 / 0, goal+shield 0 / 0 / 0 either way.
+    reciprocal rate. The shield filters the whole team in one call, so this is its own telemetry
+    of the previous step (a decentralised deployment would broadcast one bit per agent).
+    Evidence: docs/results.md s.14.
 
 Predictive filter (``horizon=M > 1``)
     The first input is free and the rest are planned: :class:`~baselines.mpc_qp.DenseTrackingQP`
@@ -52,9 +47,7 @@ Predictive filter (``horizon=M > 1``)
     proposal passes only if its next velocity is inside the one-step filter's cap box, and the
     plan's velocities are held to the cap (``QPData.v_cap``, relaxed to braking at 90% of the
     bound). The cones are truncated at the VO-MPC's 0.5 s by default (1 s for the one-step
-    filter, which has no horizon of its own). Measured (noise 1, seeds 0-99, collisions on
-    circle6 / crossing8 / movers6; README): ``ppo+shield:ppo_circle6`` 0 / 0 / 1 with M = 10
-    against 5 / 0 / 6 with the one-step filter; without the cap 35 collisions on circle6 alone.
+    filter, which has no horizon of its own). Evidence: docs/results.md s.14.
 
 Braking barrier (one-step filter, ``barrier``, default on)
     One more row per neighbour, ``n . v_1 >= n . v_j - sqrt(2 alpha g)`` (full responsibility
@@ -66,17 +59,15 @@ Braking barrier (one-step filter, ``barrier``, default on)
     are softened last (twice the VO rows' weight). docs/design.md, "What the shield guarantees".
 
 Infeasible case (no action satisfies every row within the input bounds), handled the same way
-in both variants: the rows are softened with an exact L1 penalty, one slack per row (m/s), as in
-the VO-MPC, so the returned action violates the rows as little as possible (the total violation
-is minimised first, then the distance to the proposal) and stays inside the input box. As in
-the VO-MPC each neighbour's slacks are weighted by ``clip(slack_urgency / gap, 1, 20)``
-(:func:`~baselines.vo.constraints.urgency_weights`), so the nearest neighbours' rows are the
-last given up (ppo+shield:ppo_circle6, noise 1, seeds 0-99: circle6 7 -> 5 collisions, closest
-0.054 -> 0.150 m; movers6 8 -> 6). The
-agent reports ``fallback=True`` and the largest slack in ``slack``. Only if the solver itself
-fails (never observed) the agent brakes as hard as the bounds allow (``u = clip(-v0 / dt)``),
-also with ``fallback=True``. Non-finite proposals are replaced by that braking input before
-filtering. Nothing here returns NaN.
+in both variants: the rows are softened with an exact L1 penalty, one slack per row (m/s), as
+in the VO-MPC, so the returned action violates the rows as little as possible (the total
+violation is minimised first, then the distance to the proposal) and stays inside the input
+box. As in the VO-MPC each neighbour's slacks are weighted by ``clip(slack_urgency / gap, 1,
+20)`` (:func:`~baselines.vo.constraints.urgency_weights`), so the nearest neighbours' rows are
+the last given up (evidence: docs/results.md s.14). The agent reports ``fallback=True`` and the
+largest slack in ``slack``. Only if the solver itself fails (never observed) the agent brakes
+as hard as the bounds allow (``u = clip(-v0 / dt)``), also with ``fallback=True``. Non-finite
+proposals are replaced by that braking input before filtering. Nothing here returns NaN.
 
 Never unsafe by construction: a proposal that satisfies the rows is returned unchanged, and a
 corrected one satisfies them whenever that is possible at all.
@@ -144,18 +135,13 @@ __all__ = ["ShieldWrapper", "ShieldedPolicy", "VOShield", "project_2d"]
 
 #: The shield's speed-and-separation share of the input bound (the VO-MPC's is 0.5). Two agents
 #: closing head-on at the cap, both braking at 90% of the bound, stop within the gap when
-#: 2 * share / 0.9 <= 1, i.e. share <= 0.45. Measured behind the shield with the sight limit (PPO
-#: models, noise 1, seeds 0-99 per scene, README): 0.4 gave 0 collisions in 300 episodes for the
-#: shield-trained model, 0.5 gave 3.
+#: 2 * share / 0.9 <= 1, i.e. share <= 0.45 (evidence for 0.4: docs/results.md s.14).
 SHIELD_BRAKING_SHARE = 0.4
 #: The shield's cone truncation, s (the VO-MPC's is 0.5): a one-step filter has no horizon of
-#: its own to see a collision coming, so its cones reach further ahead. Measured with 0.5 s
-#: (noise 1, seeds 0-99, circle6 / crossing8 / movers6): goal+shield touched a mover once (0 with
-#: 1 s), while ppo_circle6 behind the shield collided less (3 / 0 / 5 against 5 / 0 / 6).
+#: its own to see a collision coming, so its cones reach further ahead (docs/results.md s.14).
 SHIELD_TIME_HORIZON = 1.0
-#: The predictive filter's cone truncation, s: the VO-MPC's, since it plans a horizon of its own.
-#: Measured with M = 10 (ppo+shield:ppo_circle6, circle6, noise 1, seeds 0-99): 1 s gave 2
-#: collisions and goal rate 0.73, 0.5 s none and 0.89 (M = 20, 1 s: 1 collision, 0.68).
+#: The predictive filter's cone truncation, s: the VO-MPC's, since it plans a horizon of its own
+#: (docs/results.md s.14).
 PREDICTIVE_TIME_HORIZON = DEFAULT_TIME_HORIZON
 #: A proposal is safe when every row holds to this tolerance (m/s).
 SAFE_TOL = 1e-9
@@ -230,8 +216,7 @@ class VOShield:
             quiet_accel_psd, passive_accel_psd: the IMM's quiet model and the separate filter of
             inactive neighbours, as in :class:`baselines.vo_mpc.MPCBase`. The IMM is off by
             default here: the shield guards arbitrary policies, and an IMM that trusts its quiet
-            model lags behind a learned policy's bang-bang swerves (ppo+shield on circle6, noise
-            1, 30 seeds: 16 collisions with the IMM, 7 without; goal+shield 0 either way).
+            model lags behind a learned policy's bang-bang swerves (docs/results.md s.14).
         rho: L1 slack weight of the softened problem (per m/s of violation).
         v_max: velocity bound per axis of the predictive plan, m/s.
         control_weight: the predictive filter's tiny input weight (keeps the planned inputs
@@ -244,8 +229,7 @@ class VOShield:
         sight_limit: also cap every agent, whatever it sees, at the speed that stops it within
             the sensing radius (space beyond it counts as occupied; default on). Learned
             policies run at up to 5.7 m/s, and a neighbour that appears at 2 m is then too
-            close to avoid: ``ppo_shield_mix_pen`` on crossing8 collided in 2 of 100 episodes
-            without it, 0 with it (README).
+            close to avoid (docs/results.md s.14).
         slack_urgency: m; the softened rows' weights ``clip(slack_urgency / gap, 1, 20)`` per
             neighbour, as in the VO-MPC (default 0.3; 0: equal weights).
         take_over_softened: toward a neighbour whose own action was softened (or braking) on
@@ -254,8 +238,7 @@ class VOShield:
         neighbor_lookahead: s; constrain the K neighbours that come closest within this time
             at their estimated velocities (default 0: the K nearest; the VO-MPC's option, 0.5 s
             there). The comparison's scenes have at most K other entities, so it cannot change
-            them (ppo+shield:ppo_circle6 on movers6, 100 seeds: the same 5 collisions with 0,
-            0.5 and 1 s); it matters in crowds larger than K + 1, where it is not measured.
+            them; it matters in crowds larger than K + 1.
         barrier: add one braking-distance barrier row per neighbour
             (:func:`~baselines.vo.constraints.braking_barrier_rows`; see "Braking barrier" in the
             module docstring). Default None: on for the one-step filter; the predictive filter
