@@ -51,6 +51,7 @@ test: $(DAQP_STAMP)
 
 lint: $(DAQP_STAMP)
 	$(VENV)/bin/ruff check .
+	$(VENV)/bin/ruff format --check .
 
 bench: $(DAQP_STAMP)
 	$(PY) scripts/benchmark.py all

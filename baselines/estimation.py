@@ -96,9 +96,7 @@ def cv_transition(dt: float) -> np.ndarray:
     return F
 
 
-def cv_process_noise(
-    dt: float, noise: NoiseSpec, accel_psd: float = DEFAULT_ACCEL_PSD
-) -> np.ndarray:
+def cv_process_noise(dt: float, noise: NoiseSpec, accel_psd: float = DEFAULT_ACCEL_PSD) -> np.ndarray:
     """(4, 4) per-step process noise of the CV model.
 
     ``noise.step_covariance(dt)`` (the world's disturbance) plus ``accel_psd`` times the discrete
@@ -262,9 +260,7 @@ class _CVTrackerBase:
             raise ValueError(f"z must have shape ({m}, 4) for {m} measurements, got {z.shape}")
         if not np.isfinite(z).all():
             i = int(np.flatnonzero(~np.isfinite(z).all(axis=1))[0])
-            raise ValueError(
-                f"z row {i} (observer {obs[i]}, target {tgt[i]}) is not finite: {z[i].tolist()}"
-            )
+            raise ValueError(f"z row {i} (observer {obs[i]}, target {tgt[i]}) is not finite: {z[i].tolist()}")
         return obs, tgt, z, _pair_keys(obs, tgt)
 
     @staticmethod
@@ -276,9 +272,7 @@ class _CVTrackerBase:
             same = sk[1:] == sk[:-1]
             if same.any():
                 j = int(order[1:][same][0])
-                raise ValueError(
-                    f"duplicate (observer, target) pair ({obs[j]}, {tgt[j]}) in one update"
-                )
+                raise ValueError(f"duplicate (observer, target) pair ({obs[j]}, {tgt[j]}) in one update")
         return order
 
     # -- horizon prediction ------------------------------------------------------------------
@@ -489,9 +483,7 @@ class BatchTeamTracker(_CVTrackerBase):
         P += self._Qg
         return x, P
 
-    def _kf_update(
-        self, x: np.ndarray, P: np.ndarray, z: np.ndarray
-    ) -> tuple[np.ndarray, np.ndarray]:
+    def _kf_update(self, x: np.ndarray, P: np.ndarray, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Update with H = I: x (G, d, k), P (G, d, d, k), z (G, d, k) -> posterior x, P."""
         g, d, k = x.shape
         A = np.concatenate([P + self._Rg[..., None], P], axis=2)  # [S | P], (G, d, 2d, k)
@@ -548,9 +540,7 @@ class BatchTeamTracker(_CVTrackerBase):
                 P = np.where(measured, P_post, P)
             elif rows.shape[0]:
                 # np.take keeps the gathered arrays C-contiguous (x[..., rows] would not)
-                xr, Pr = self._kf_update(
-                    np.take(x, rows, axis=-1), np.take(P, rows, axis=-1), zg[..., found]
-                )
+                xr, Pr = self._kf_update(np.take(x, rows, axis=-1), np.take(P, rows, axis=-1), zg[..., found])
                 x[..., rows] = xr
                 P[..., rows] = Pr
             missed[rows] = 0

@@ -88,6 +88,7 @@ def require_solver(module: str, user: str) -> Any:
             f"importable here ({exc}); install it with: pip install {module}"
         ) from exc
 
+
 __all__ = [
     "CAP_BRAKING",
     "CLARABEL_TOLERANCES",
@@ -135,6 +136,7 @@ def speed_cap_bounds(
     hi = np.maximum(cap, v_free - braking)
     lo = -np.maximum(cap, -v_free - braking)
     return lo, hi
+
 
 #: DAQP exit flags (daqp ``types.h``) mapped to the status strings of :class:`QPSolution`.
 DAQP_EXIT_STATUS: dict[int, str] = {
@@ -552,9 +554,7 @@ class DenseTrackingQP(_TrackingQPBase):
         solver_options: dict[str, Any] | None = None,
         soft_solver_options: dict[str, Any] | None = None,
     ) -> None:
-        super().__init__(
-            dynamics, horizon, max_rows, max_slacks, Q, R, v_max, u_max, rho, velocity_index
-        )
+        super().__init__(dynamics, horizon, max_rows, max_slacks, Q, R, v_max, u_max, rho, velocity_index)
         if backend == "auto":
             backend = "daqp" if daqp is not None else "clarabel"
         if backend not in ("daqp", "clarabel"):
@@ -638,9 +638,7 @@ class DenseTrackingQP(_TrackingQPBase):
             rhs = h - np.einsum("ci,ci->c", g, xfree)
         return _Assembly(ft, const, lo_fix, hi_fix, comps, rhs, offsets)
 
-    def _system(
-        self, asm: _Assembly, c: _Checked, i: int
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def _system(self, asm: _Assembly, c: _Checked, i: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Rows ``A`` and bounds ``lo <= A w <= hi`` of instance ``i``.
 
         The rows ``g_c Gam_{k_c} Rc^-1`` are formed per instance, one state component at a time,
@@ -763,9 +761,7 @@ class DenseTrackingQP(_TrackingQPBase):
             if status not in _OK_STATUS and self.soft_solver_options != self.solver_options:
                 # a fixed proximal weight can stall (paper4, noise 0.25, seed 43: 10^4 iterations
                 # without progress); DAQP's automatic weight solves the same problem in ~70
-                z, status, _lam, it = self._daqp(
-                    self._h_soft, f_s, a_s, hi_s, lo_s, zs0, self.solver_options
-                )
+                z, status, _lam, it = self._daqp(self._h_soft, f_s, a_s, hi_s, lo_s, zs0, self.solver_options)
                 iters += it or 0
         else:
             a_s, lo_s, hi_s = self._soft_system(c, a, lo, hi)
@@ -862,9 +858,7 @@ class CvxpyTrackingQP(_TrackingQPBase):
         require_solver("clarabel", "the CVXPY reference QP")
         import cvxpy as cp
 
-        super().__init__(
-            dynamics, horizon, max_rows, max_slacks, Q, R, v_max, u_max, rho, velocity_index
-        )
+        super().__init__(dynamics, horizon, max_rows, max_slacks, Q, R, v_max, u_max, rho, velocity_index)
         n, nx, nu, nl = self.horizon, self.nx, self.nu, self.max_slacks
         self.slack_layout: tuple[int, int, int, int] | None = None
         slack_of_slot = None
@@ -985,9 +979,7 @@ class CvxpyTrackingQP(_TrackingQPBase):
             raw = self.problem.status
         except Exception as exc:  # never raise from inside the solver
             return self._failure(c.x0, f"failed: {type(exc).__name__}", t0, None)
-        status = {cp.OPTIMAL: "optimal", cp.OPTIMAL_INACCURATE: "optimal_inaccurate"}.get(
-            raw, str(raw)
-        )
+        status = {cp.OPTIMAL: "optimal", cp.OPTIMAL_INACCURATE: "optimal_inaccurate"}.get(raw, str(raw))
         stats = self.problem.solver_stats
         iters = None if stats is None else stats.num_iters
         u = self.u_var.value

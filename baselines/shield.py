@@ -340,8 +340,15 @@ class VOShield:
             **({"slack_urgency": self.slack_urgency} if self.slack_urgency else {}),
             **({"take_over_softened": True} if self.take_over_softened else {}),
             **({"neighbor_lookahead": self.neighbor_lookahead} if self.neighbor_lookahead else {}),
-            **({"barrier": True, "barrier_braking": self.barrier_braking, "barrier_delta": self.barrier_delta}
-               if self.barrier else {}),
+            **(
+                {
+                    "barrier": True,
+                    "barrier_braking": self.barrier_braking,
+                    "barrier_delta": self.barrier_delta,
+                }
+                if self.barrier
+                else {}
+            ),
         }
 
     # ------------------------------------------------------------------ episode set-up

@@ -213,8 +213,9 @@ class MPCBase(Policy):
             if self.rho is not None:
                 options["rho"] = self.rho
             if self.solver_kind == "dense":
-                self._solver = DenseTrackingQP(self.dynamics, soft_solver_options=SOFT_DAQP_OPTIONS,
-                                               **options)
+                self._solver = DenseTrackingQP(
+                    self.dynamics, soft_solver_options=SOFT_DAQP_OPTIONS, **options
+                )
             else:
                 per = self.separate_slack_steps + 1
                 self._solver = CvxpyTrackingQP(self.dynamics, slack_layout=(per, per - 1), **options)
@@ -465,7 +466,6 @@ class VOMPC(MPCBase):
             G[..., 2:] *= w[:, :, None, None, None]
             rhs = rhs * w[:, :, None, None]
         return G, rhs, nb.valid
-
 
     def _barrier_rows(self, host, radius, nb):
         """(A, K, N, 2) normals and (A, K, N) rhs of :func:`~baselines.vo.constraints.braking_barrier`

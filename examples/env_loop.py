@@ -30,8 +30,9 @@ def pd_action(info: dict, kp: float = 4.0, kd: float = 4.0) -> np.ndarray:
 
 
 def main(argv: list[str] | None = None) -> dict:
-    parser = argparse.ArgumentParser(description=__doc__,
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     parser.add_argument("--tiny", action="store_true", help="a 20-step episode of paper1 (for tests)")
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args(argv)

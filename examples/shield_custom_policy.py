@@ -76,8 +76,9 @@ class MyPolicy(Policy):
 
 
 def main(argv: list[str] | None = None) -> dict:
-    parser = argparse.ArgumentParser(description=__doc__,
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     parser.add_argument("--tiny", action="store_true", help="circle4 for 120 steps (for tests)")
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args(argv)

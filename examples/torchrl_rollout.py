@@ -30,8 +30,9 @@ import vo_env
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__,
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     parser.add_argument("--tiny", action="store_true", help="paper1 for 20 steps (for tests)")
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args(argv)

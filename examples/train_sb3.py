@@ -44,8 +44,9 @@ def make_training_env(options: dict) -> ScaleObservations:
 
 
 def main(argv: list[str] | None = None) -> dict:
-    parser = argparse.ArgumentParser(description=__doc__,
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     parser.add_argument("--tiny", action="store_true", help="a few hundred agent-steps (for tests)")
     parser.add_argument("--out", default="ppo_circle4.zip", help="where the model is saved")
     parser.add_argument("--seed", type=int, default=0)

@@ -76,7 +76,7 @@ def test_no_import_cycles():
         state[node] = 1
         for dep in sorted(g[node]):
             if state.get(dep) == 1:
-                cycles.append([*path[path.index(dep):], dep] if dep in path else [node, dep])
+                cycles.append([*path[path.index(dep) :], dep] if dep in path else [node, dep])
             elif dep not in state:
                 visit(dep, [*path, dep])
         state[node] = 2

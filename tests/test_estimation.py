@@ -167,9 +167,7 @@ def _random_run(noise: NoiseSpec, seed: int, steps: int = 50, max_missed: int = 
         yield batch, ref
 
 
-@pytest.mark.parametrize(
-    ("noise", "decoupled"), [(NoiseSpec.paper(1.0), True), (correlated_noise(), False)]
-)
+@pytest.mark.parametrize(("noise", "decoupled"), [(NoiseSpec.paper(1.0), True), (correlated_noise(), False)])
 def test_batch_matches_filterpy(noise, decoupled):
     created = dropped = 0
     previous: set[tuple[int, int]] = set()
@@ -245,9 +243,7 @@ def test_process_noise_formula():
     Q = cv_process_noise(DT, noise, q)
     expected = noise.step_covariance(DT).copy()
     for a in (0, 1):
-        expected[np.ix_([a, a + 2], [a, a + 2])] += q * np.array(
-            [[DT**3 / 3, DT**2 / 2], [DT**2 / 2, DT]]
-        )
+        expected[np.ix_([a, a + 2], [a, a + 2])] += q * np.array([[DT**3 / 3, DT**2 / 2], [DT**2 / 2, DT]])
     np.testing.assert_allclose(Q, expected, rtol=1e-15)
     tracker = BatchTeamTracker(DT, noise, accel_psd=q)
     np.testing.assert_array_equal(tracker.Q, Q)

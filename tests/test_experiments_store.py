@@ -157,8 +157,7 @@ def test_load_results_without_pandas_says_what_to_install(store, monkeypatch):
 def test_result_files_are_written_with_the_umask_mode(tmp_path, umask, mode):
     old = os.umask(umask)
     try:
-        written = [atomic_write_text(tmp_path / "r.md", "x\n"),
-                   atomic_write_json(tmp_path / "s.json", {})]
+        written = [atomic_write_text(tmp_path / "r.md", "x\n"), atomic_write_json(tmp_path / "s.json", {})]
         written.append(atomic_write_text(tmp_path / "r.md", "again\n"))  # replacing keeps the rule
         store = CellStore(tmp_path / "cells", log=lambda _msg: None)
         cell = _cell(1.0)

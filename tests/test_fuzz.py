@@ -117,8 +117,9 @@ def test_first_overlap_agrees_with_brute_force(points, radii):
 
 
 # ------------------------------------------------------------------------------ actions
-SCALARS = st.one_of(st.floats(), st.integers(-(2**70), 2**70), st.booleans(), st.complex_numbers(),
-                    st.text(max_size=3))
+SCALARS = st.one_of(
+    st.floats(), st.integers(-(2**70), 2**70), st.booleans(), st.complex_numbers(), st.text(max_size=3)
+)
 ACTIONS = st.one_of(
     SCALARS, st.none(), st.lists(SCALARS, max_size=3), st.tuples(st.floats(-10, 10), st.floats(-10, 10)),
     hnp.arrays(np.float64, (2,), elements=st.floats(-10, 10)),

@@ -38,8 +38,11 @@ def _assert_same(a, b, tol=1e-9) -> None:
 
 
 @settings(max_examples=15, deadline=None)
-@given(seed=st.integers(0, 10_000), miss=st.sampled_from([0.0, 0.2, 0.5]),
-       scale=st.sampled_from([0.25, 1.0, 4.0]))
+@given(
+    seed=st.integers(0, 10_000),
+    miss=st.sampled_from([0.0, 0.2, 0.5]),
+    scale=st.sampled_from([0.25, 1.0, 4.0]),
+)
 def test_batch_imm_matches_filterpy_imm_estimator(seed, miss, scale):
     """Every step, every track: means, covariances and mode probabilities agree to 1e-9."""
     noise = NoiseSpec(scale=scale)

@@ -54,14 +54,11 @@ def test_close_pairs_large_team_matches_brute_force():
     assert dmin == pytest.approx(full.min())
 
 
-
 # ---------------------------------------------------------------- pairwise metrics
 def test_pairwise_distances_and_clearance() -> None:
     pos = np.array([[0.0, 0.0], [3.0, 4.0], [0.0, 1.0]])
     dist = pairwise_distances(pos)
-    expected = np.array(
-        [[np.inf, 5.0, 1.0], [5.0, np.inf, math.sqrt(18)], [1.0, math.sqrt(18), np.inf]]
-    )
+    expected = np.array([[np.inf, 5.0, 1.0], [5.0, np.inf, math.sqrt(18)], [1.0, math.sqrt(18), np.inf]])
     np.testing.assert_allclose(dist, expected)
     radii = np.array([0.5, 1.0, 0.6])
     clr = clearance(pos, radii)

@@ -180,7 +180,11 @@ def test_collisions_are_counted_by_kind():
     while env.agents:
         env.step({a: np.array(push.get(a, [0.0, 0.0])) for a in env.agents})
     assert env.episode_summary()["collisions_by_kind"] == {
-        "agent-agent": 1, "agent-mover": 0, "agent-static": 2, "mover-parked": 1}
+        "agent-agent": 1,
+        "agent-mover": 0,
+        "agent-static": 2,
+        "mover-parked": 1,
+    }
 
 
 # ------------------------------------------------------------------------------ the command
@@ -199,7 +203,10 @@ def test_bad_flags_are_usage_errors(argv, message, capsys):
 
 def test_parse_policies_reads_options_and_refuses_unknown_names():
     assert stress_cmd.parse_policies("vo-mpc,orca[radius_margin=0.1,max_speed=2],ppo:m.zip") == [
-        ("vo-mpc", {}), ("orca", {"radius_margin": 0.1, "max_speed": 2}), ("ppo:m.zip", {})]
+        ("vo-mpc", {}),
+        ("orca", {"radius_margin": 0.1, "max_speed": 2}),
+        ("ppo:m.zip", {}),
+    ]
     with pytest.raises(ValueError, match="unknown policy 'teleport'"):
         stress_cmd.parse_policies("teleport")
     with pytest.raises(ValueError, match="use key=value"):

@@ -32,7 +32,12 @@ CASES: dict[str, tuple[str, dict, str, dict, int, int]] = {
     "circle6/det-mpc": ("circle", {"n_agents": 6, "noise_scale": 1.0}, "det-mpc", {}, 1, 40),
     "movers6/goal+shield": ("movers", {"n_agents": 6, "noise_scale": 1.0}, "goal+shield", {}, 2, 60),
     "circle6/goal+shield-predictive": (
-        "circle", {"n_agents": 6, "noise_scale": 1.0}, "goal+shield", {"horizon": 10}, 4, 40
+        "circle",
+        {"n_agents": 6, "noise_scale": 1.0},
+        "goal+shield",
+        {"horizon": 10},
+        4,
+        40,
     ),
     "stress/vo-mpc": ("stress", {"noise_scale": 1.0, "difficulty": 0.3}, "vo-mpc", {}, 7, 40),
     "stress/goal+shield": ("stress", {"noise_scale": 4.0}, "goal+shield", {}, 11, 60),

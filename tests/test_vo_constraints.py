@@ -174,8 +174,13 @@ def test_braking_share_option():
 
 
 @settings(max_examples=40, deadline=None)
-@given(seed=st.integers(0, 2**31 - 1), n=st.integers(1, 12), k_max=st.integers(1, 6),
-       horizon=st.integers(1, 8), lookahead=st.sampled_from([0.0, 0.5, 2.0]))
+@given(
+    seed=st.integers(0, 2**31 - 1),
+    n=st.integers(1, 12),
+    k_max=st.integers(1, 6),
+    horizon=st.integers(1, 8),
+    lookahead=st.sampled_from([0.0, 0.5, 2.0]),
+)
 def test_gather_neighbors_matches_a_plain_loop(seed, n, k_max, horizon, lookahead):
     """Per host: the k_max tracked targets within the sensing radius that come closest within
     ``lookahead`` s (0: the nearest now), closest first, each predicted with F^k m and
@@ -205,7 +210,7 @@ def test_gather_neighbors_matches_a_plain_loop(seed, n, k_max, horizon, lookahea
             times = [0.0] if lookahead == 0 else [0.0, lookahead, t_min]
             near.append((min(np.linalg.norm(p + s * w) for s in times), t))
         near = sorted(near)[:k_max]
-        assert nb.valid[a].sum() == len(near) and not nb.valid[a, len(near):].any()
+        assert nb.valid[a].sum() == len(near) and not nb.valid[a, len(near) :].any()
         for slot, (_d, t) in enumerate(near):
             assert nb.ids[a, slot] == tgt[t]
             assert nb.radii[a, slot] == radii[tgt[t]] and nb.active[a, slot] == active[tgt[t]]

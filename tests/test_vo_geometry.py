@@ -328,9 +328,7 @@ def test_side_normal_rejects_bad_side() -> None:
 @PROPS
 @given(
     v=vec,
-    p=st.one_of(
-        vec, st.just(np.zeros(2)), st.tuples(coord, coord).map(lambda t: np.array(t) * 1e-13)
-    ),
+    p=st.one_of(vec, st.just(np.zeros(2)), st.tuples(coord, coord).map(lambda t: np.array(t) * 1e-13)),
     r=st.one_of(radius, st.just(0.0), st.floats(0.0, 1e-12)),
     zero_v=st.booleans(),
 )
@@ -367,9 +365,7 @@ def test_kappa_matches_normal_quantile(ang: float, cov: np.ndarray, d: float) ->
     d2=delta_st,
     extra=cov_st(),
 )
-def test_kappa_monotone(
-    ang: float, cov: np.ndarray, d1: float, d2: float, extra: np.ndarray
-) -> None:
+def test_kappa_monotone(ang: float, cov: np.ndarray, d1: float, d2: float, extra: np.ndarray) -> None:
     n = np.array([math.cos(ang), math.sin(ang)])
     lo, hi = sorted((d1, d2))
     assert kappa(n, cov, lo) >= kappa(n, cov, hi) - 1e-12  # decreasing in delta

@@ -28,7 +28,6 @@ CLEARANCE_HORIZON = 1.0
 COLLISION_KINDS = ("agent-agent", "agent-mover", "agent-static", "mover-parked")
 
 
-
 def pairwise_distances(positions: np.ndarray) -> np.ndarray:
     """Centre distances (m) between agents at ``positions`` (..., n, 2); (..., n, n), diag +inf."""
     pos = np.asarray(positions, dtype=float)
@@ -49,6 +48,7 @@ def clearance(positions: np.ndarray, radii: np.ndarray) -> np.ndarray:
     dist = pairwise_distances(positions)
     rad = np.broadcast_to(np.asarray(radii, dtype=float), dist.shape[:-1])
     return dist - rad[..., :, None] - rad[..., None, :]
+
 
 def close_pairs(
     positions: np.ndarray, radii: np.ndarray, n_agents: int, margin: float

@@ -56,8 +56,18 @@ if TYPE_CHECKING:
     import pandas
 
 __all__ = [
-    "BadLine", "Cell", "CellMismatchError", "CellStatus", "CellStore", "ResultsFileError", "canonical",
-    "load_results", "policy_settings", "read_rows", "repair_jsonl", "row_problem",
+    "BadLine",
+    "Cell",
+    "CellMismatchError",
+    "CellStatus",
+    "CellStore",
+    "ResultsFileError",
+    "canonical",
+    "load_results",
+    "policy_settings",
+    "read_rows",
+    "repair_jsonl",
+    "row_problem",
 ]
 
 

@@ -472,7 +472,8 @@ class VOConstraintBuilder:
         self.position_delta = self.delta if position_delta is None else float(position_delta)
         if passive_position_delta is not None and not 0.0 < float(passive_position_delta) < 1.0:
             raise ValueError(
-                f"passive_position_delta must be in (0, 1) or None, got {passive_position_delta!r}")
+                f"passive_position_delta must be in (0, 1) or None, got {passive_position_delta!r}"
+            )
         self.passive_position_delta = (self.position_delta if passive_position_delta is None
                                        else float(passive_position_delta))  # fmt: skip
         self.rows_per_neighbor = 2 if mode == "paper" else 1

@@ -528,7 +528,7 @@ def machine_info() -> dict[str, Any]:
             commit = res.stdout.strip()
             dirty = subprocess.run(
                 ["git", "status", "--porcelain", "--untracked-files=no"],
-                    capture_output=True,
+                capture_output=True,
                 text=True,
                 timeout=10,
                 check=False,

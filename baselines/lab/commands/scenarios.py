@@ -1,6 +1,6 @@
 """List the built-in scenes (with their registry ids) and the shipped example scenario files.
 
-    vo-env scenarios
+vo-env scenarios
 """
 
 from __future__ import annotations

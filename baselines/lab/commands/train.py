@@ -159,7 +159,6 @@ class Args:
         if self.out is None:
             self.out = str(Path("runs") / self.name)
 
-
     def _check_numbers(self) -> None:
         """Finite numbers in range for the float options, seeds >= 0 (:mod:`vo_env.validation`)."""
 
