@@ -8,6 +8,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from functools import partial
+from typing import Any
 
 import numpy as np
 
@@ -79,3 +80,29 @@ def make_scenario(name: str, rng: np.random.Generator | None = None, **options) 
 
 def scenario_uses_rng(name: str) -> bool:
     return SCENARIOS[name][1]
+
+
+#: Named scenes: a family with fixed options, as the comparison (``vo-env compare``), the paper
+#: reproduction (``vo-env reproduce``) and the docs call them; name -> env options.
+NAMED_SCENES: dict[str, dict[str, Any]] = {
+    "paper1": {"scenario": "paper1"},
+    "paper2": {"scenario": "paper2"},
+    "paper3": {"scenario": "paper3"},
+    "circle6": {"scenario": "circle", "n_agents": 6},
+    "crossing8": {"scenario": "crossing", "n_agents": 8},
+    "movers6": {"scenario": "movers", "n_agents": 6},
+    "circle24": {"scenario": "circle", "n_agents": 24},
+    "mixed-radii": {"scenario": "circle", "n_agents": 8, "radii": [0.1, 0.25, 0.15, 0.2] * 2},
+    # 2.4 m/s over 6 m is a 2.5 s reference; the default limit (1.5 x reference = 3.75 s) leaves
+    # 1.25 s for the swerve and the stop, so the agent that gives way arrives after the end.
+    # 150 steps = 7.5 s = reference + 5 s, the slack every 10 s paper scenario has.
+    "fast-swap": {"scenario": "circle", "n_agents": 2, "speed": 2.4, "circle_radius": 3.0, "max_steps": 150},
+}
+
+
+def named_scenes(*names: str) -> dict[str, dict[str, Any]]:
+    """``{name: env options}`` for the given :data:`NAMED_SCENES` (ValueError naming unknown ones)."""
+    unknown = [n for n in names if n not in NAMED_SCENES]
+    if unknown:
+        raise ValueError(f"unknown named scene(s) {', '.join(unknown)}; known: {', '.join(NAMED_SCENES)}")
+    return {n: dict(NAMED_SCENES[n]) for n in names}

@@ -39,14 +39,11 @@ from baselines.lab.evaluation import EvalSpec, run_episode, summarize
 from baselines.lab.experiments import Cell, CellMismatchError, CellStore, ResultsFileError
 from baselines.lab.provenance import cpu_model
 from vo_env import validation as check
+from vo_env.catalogue import named_scenes
 from vo_env.files import atomic_write_text
 
 MODELS = Path("models")  # the shipped models, relative to where the comparison is run
-SCENARIOS = {
-    "circle6": {"scenario": "circle", "n_agents": 6},
-    "crossing8": {"scenario": "crossing", "n_agents": 8},
-    "movers6": {"scenario": "movers", "n_agents": 6},
-}
+SCENARIOS = named_scenes("circle6", "crossing8", "movers6")
 
 
 def parse_args(argv=None) -> argparse.Namespace:

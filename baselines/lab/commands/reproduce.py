@@ -70,6 +70,7 @@ from baselines.lab.experiments import Cell, CellMismatchError, CellStore, Result
 from baselines.lab.provenance import cpu_model
 from baselines.vo import geometry
 from vo_env import validation as check
+from vo_env.catalogue import named_scenes
 from vo_env.files import atomic_write_json, atomic_write_text
 
 PARTS = ("figures", "table", "scenes", "timing", "calibration")
@@ -79,19 +80,9 @@ NOISE_LEVELS = (0.25, 1.0, 4.0)
 TIMING_SIZES = (4, 8, 12, 16, 24, 32, 48)
 DELTAS = (0.05, 0.1, 0.2)
 #: The paper's scenarios 1-3 and the further scenes of the VO-MPC issue: name -> env options.
-SCENES: dict[str, dict[str, Any]] = {
-    "paper1": {"scenario": "paper1"},
-    "paper2": {"scenario": "paper2"},
-    "paper3": {"scenario": "paper3"},
-    "crossing8": {"scenario": "crossing", "n_agents": 8},
-    "circle24": {"scenario": "circle", "n_agents": 24},
-    "mixed-radii": {"scenario": "circle", "n_agents": 8, "radii": [0.1, 0.25, 0.15, 0.2] * 2},
-    # 2.4 m/s over 6 m is a 2.5 s reference; the default limit (1.5 x reference = 3.75 s) leaves
-    # 1.25 s for the swerve and the stop, so the agent that gives way arrives after the end
-    # (4.2-4.5 s seen). 150 steps = 7.5 s = reference + 5 s, the slack every 10 s paper scenario has.
-    "fast-swap": {"scenario": "circle", "n_agents": 2, "speed": 2.4, "circle_radius": 3.0, "max_steps": 150},
-    "movers6": {"scenario": "movers", "n_agents": 6},
-}
+SCENES: dict[str, dict[str, Any]] = named_scenes(
+    "paper1", "paper2", "paper3", "crossing8", "circle24", "mixed-radii", "fast-swap", "movers6"
+)
 SCENE_POLICIES = ("vo-mpc", "det-mpc")
 SAMPLING_TIME_MS = 50.0
 
