@@ -99,11 +99,9 @@ class MPCBase(Policy):
         prediction_accel_psd: the same for the open-loop horizon prediction of neighbours.
         quiet_accel_psd: if set (e.g. 1), each neighbour is tracked by an IMM of a quiet CV
             model (this psd) and the manoeuvring one (``accel_psd``), :mod:`baselines.imm`;
-            None (default): one manoeuvring filter. Measured trade-off (README): the IMM gets
-            every agent home where hovering neighbours block goals (crossing8, noise 4: goal
-            rate 1.00), but it trusts its quiet model in dense crowds where manoeuvres hide in
-            the measurement noise (circle24: 2 / 3 / 15 collisions in 100 at noise 0.25 / 1 / 4,
-            against 0 / 0 / 7 with one filter).
+            None (default): one manoeuvring filter. The IMM gets agents home where hovering
+            neighbours block goals, but trusts its quiet model in dense crowds where manoeuvres
+            hide in the measurement noise (docs/results.md s.14).
         passive_accel_psd: if set (default 0, the exact CV model), neighbours that do not avoid
             (finished agents, movers) are tracked by a separate filter with this psd
             (:class:`~baselines.estimation.ActivitySplitTracker`); None: as the others.
@@ -366,19 +364,16 @@ class VOMPC(MPCBase):
             which braking at that share of the input bound stops short of where the neighbour
             is (:func:`~baselines.vo.constraints.separation_speed_cap`). The cap is a hard bound
             (never softened, relaxed only to what braking reaches), so an agent cannot sprint
-            into a crowd whose VO rows it can no longer all meet (circle24, README).
+            into a crowd whose VO rows it can no longer all meet (docs/results.md s.14).
         take_over_softened: toward a neighbour whose plan was softened on the previous step
             (largest slack above :data:`SOFTENED_SLACK`, or a solver fallback) take the full
             correction instead of the reciprocal share (:func:`~baselines.vo.constraints.
-            take_over_from`; the shield's default). Off by default, from 100-seed cells (noise
-            0.25 / 1 / 4): it removed the two circle24 crowd contacts of the K-nearest default (seed 7 at
-            0.25: 0.175 -> 0.253 m; seed 92 at 4: 0.173 -> 0.370 m) but made others, 2 / 0 / 3
-            collisions against 1 / 0 / 1 (paper4, paper1-3, crossing8, mixed-radii and fast-swap
-            at every level and movers6 at 0.25 and 1: none either way). A plan softened anywhere
-            in its 25 steps counts, so in a crowd most neighbours lose their half at once.
+            take_over_from`; the shield's default). Off by default (docs/results.md s.14): a plan
+            softened anywhere in its 25 steps counts, so in a crowd most neighbours lose their
+            half at once.
         passive_time_horizon: s, cone truncation toward neighbours that do not avoid (movers,
             static discs, finished agents; default None: ``time_horizon``).
-        The defaults were chosen by measurement on the paper's scenario 4 (README).
+        The defaults were chosen by measurement on the paper's scenario 4 (docs/results.md).
         **kwargs: see :class:`MPCBase`.
     """
 
