@@ -34,14 +34,13 @@ MODES = ("one-sided", "paper")
 KAPPA_COVS = ("relative", "paper")
 _FAR = 1e6  # padding slots sit this far away (never constraining)
 
-#: The settings the VO-MPC and the shield default to (chosen by measurement, see the README); one
-#: place, so the shield filters with the planner's constraints. The shield sets its own cone
-#: truncation and braking share (shield.SHIELD_TIME_HORIZON, shield.SHIELD_BRAKING_SHARE).
-#: The VO-MPC's cone truncation, s. 1 s before the speed cap; with the cap, 0.5 s measured better
-#: at noise 4 (100 seeds each, collisions 1 s -> 0.5 s: circle24 2 -> 0, paper4 1 -> 0, mixed-radii
-#: 1 -> 0, movers6 2 -> 1; crossing8 goal rate 0.76 -> 1.00): with 1 s, kappa (about 0.5 m/s at
-#: noise 4) exceeds the truncation's (d - r) / tau between agents resting 0.8 m apart, so they
-#: cannot stand still at their goals. The shield keeps 1 s (shield.SHIELD_TIME_HORIZON).
+#: The settings the VO-MPC and the shield default to, in one place, so the shield filters with
+#: the planner's constraints (the shield sets its own cone truncation and braking share:
+#: shield.SHIELD_TIME_HORIZON, shield.SHIELD_BRAKING_SHARE). The measurements behind each value
+#: are in docs/results.md s.14.
+#: The VO-MPC's cone truncation, s. Shorter than the shield's 1 s: with 1 s, kappa (about
+#: 0.5 m/s at noise 4) exceeds the truncation's (d - r) / tau between agents resting 0.8 m
+#: apart, so they cannot stand still at their goals.
 DEFAULT_TIME_HORIZON = 0.5  # s
 DEFAULT_SAFETY_MARGIN = 0.05  # m
 DEFAULT_RESPONSIBILITY = 0.5
@@ -53,29 +52,22 @@ DEFAULT_HEAD_ON_BAND = 1.0  # fraction of r_i + r_j
 DEFAULT_BARRIER_BRAKING = 0.8
 DEFAULT_BARRIER_DELTA = 0.01
 #: Speed-and-separation cap of the VO-MPC and the shield: braking at this share of the input
-#: bound must stop short of the nearest neighbour ahead (separation_speed_cap). The VO-MPC's
-#: circle24 collisions were agents sprinting (to 1.9 m/s, behind schedule) into a crowd whose
-#: rows then could not all be met; the shield's, fast learned policies closing in (README).
+#: bound must stop short of the nearest neighbour ahead (separation_speed_cap), so an agent
+#: behind schedule cannot sprint into a crowd whose rows it then cannot all meet.
 DEFAULT_BRAKING_SHARE = 0.5
-#: The speed-and-separation cap never goes below this, m/s per axis (default none: circle24 at
-#: noise 4, 7 seeds that collided without a cap: 2 collide with no floor, 3 with 0.5 m/s).
+#: The speed-and-separation cap never goes below this, m/s per axis (default: no floor).
 CAP_FLOOR = 0.0
 #: Softened rows are weighted by clip(SLACK_URGENCY / gap, 1, 20) (gap: estimated surface
 #: distance, m), so a problem that cannot meet every row gives up far neighbours' rows first.
-#: VO-MPC, paper4, noise 4, seeds 0-199: 3 collisions (all grazes >= 0.192 m) against 6 with 0.
 DEFAULT_SLACK_URGENCY = 0.3  # m
 #: The VO-MPC constrains the K neighbours that come closest within this look-ahead (s) at their
-#: current estimated velocities, not the K nearest now: in circle24 the two crowd contacts of the
-#: K nearest were an agent closing at 1.5-1.7 m/s that entered the host's eight slots only 0.65 m
-#: (0.4 s) before contact, the slots filled by nearer agents of the crowd. Over seeds 0-199 circle24
-#: has 4 contacts in 600 episodes with it, 5 without; circle100 seeds 0-9: 4 of 10 episodes with a
-#: contact, 7 without (README).
+#: current estimated velocities, not the K nearest now: in a crowd, a fast neighbour can enter
+#: the K nearest too late to be avoided while nearer, slower ones fill the slots.
 DEFAULT_NEIGHBOR_LOOKAHEAD = 0.5  # s
 #: The VO-MPC's position inflation toward neighbours that do not avoid (movers, finished agents)
 #: uses this risk level instead of delta. The estimation error of a track is correlated over an
-#: encounter (a mover's stayed 2-3 sigma off for 10-20 steps in both contacts of movers6 at noise
-#: 4), so the per-step quantile is in effect a per-encounter one, and toward these the host alone
-#: must make the clearance. movers6 at noise 4, seeds 0-199: 0 collisions, 4 at delta = 0.1.
+#: encounter, so the per-step quantile is in effect a per-encounter one, and toward these the
+#: host alone must make the clearance.
 DEFAULT_PASSIVE_POSITION_DELTA = 0.003
 #: A neighbour is "ahead" when its centre lies within 60 degrees of the host's velocity.
 AHEAD_COS = 0.5
