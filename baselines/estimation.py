@@ -20,8 +20,7 @@ Model (shared by both implementations, see :func:`cv_transition`, :func:`cv_proc
   environment's acceleration bound (5 m/s^2 per axis): planning neighbours do brake and swerve
   that hard in a crowd. A smaller value (1.0 was the first default) makes the filter lag behind
   such manoeuvres while reporting a small covariance, and the chance constraints then trust a
-  biased estimate: on paper scenario 4 at noise 4, 100 seeds, VO-MPC collision-free rose from
-  75 to 98 episodes with 25 instead of 1 (README). With the paper's noise (s = 1,
+  biased estimate (docs/results.md s.14). With the paper's noise (s = 1,
   dt = 0.05 s) the steady-state standard deviations are 0.043 m and 0.22 m/s (1.0: 0.034 m and
   0.18 m/s; raw measurement: 0.1 m and 0.22 m/s); with ``accel_psd = 0`` (an exact CV model,
   right for the non-cooperative constant-velocity obstacles) 0.030 m and 0.043 m/s;

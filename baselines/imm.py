@@ -53,7 +53,7 @@ __all__ = [
 DEFAULT_QUIET_ACCEL_PSD = 1.0
 #: Per-step probability of leaving the current model (mean sojourn 1 / p steps: 0.25 s at dt 0.05).
 #: 0.2 rather than the more usual 0.05: neighbours switch from cruising to braking within a few
-#: steps, and on circle24 at noise 4 (10 seeds) 0.05 left 3 collisions, 0.2 none (README).
+#: steps (docs/results.md s.14).
 DEFAULT_SWITCH_PROB = 0.2
 
 

@@ -113,9 +113,8 @@ DEFAULT_RHO = 1e5
 DEFAULT_MAX_SLACKS = 8
 DEFAULT_V_MAX = 10.0
 DEFAULT_U_MAX = 5.0
-#: A speed cap below the current speed is relaxed to braking at this share of the input bound.
-#: circle24 at noise 4 (VO-MPC, 7 seeds that collided without a cap): 2 collide with 0.9, 3 with
-#: 0.5 (and a 0.5 m/s floor on the cap).
+#: A speed cap below the current speed is relaxed to braking at this share of the input bound
+#: (docs/results.md s.14).
 CAP_BRAKING = 0.9
 
 
