@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+import vo_env
 from vo_env.catalogue import make_scenario
 from vo_env.scenarios import circle, crossing, first_overlap, movers, random_pairs
 
@@ -111,3 +112,21 @@ def test_scenario_validation(kwargs, message):
 
     with pytest.raises(ValueError, match=message):
         Scenario("bad", **kwargs)
+
+
+def test_named_scenes_are_the_commands_scenes_and_unknown_ones_are_named():
+    from baselines.lab.commands.compare import SCENARIOS
+    from baselines.lab.commands.reproduce import SCENES
+    from vo_env.catalogue import NAMED_SCENES, named_scenes
+
+    assert SCENARIOS == named_scenes("circle6", "crossing8", "movers6")
+    assert set(SCENES) <= set(NAMED_SCENES)
+    for name, options in NAMED_SCENES.items():
+        env = vo_env.parallel_env(**options)
+        env.reset(seed=0)
+        assert env.scenario.n_agents == options.get("n_agents", env.scenario.n_agents), name
+    copy = named_scenes("circle6")
+    copy["circle6"]["n_agents"] = 99  # a copy: the catalogue is not changed through it
+    assert NAMED_SCENES["circle6"]["n_agents"] == 6
+    with pytest.raises(ValueError, match=r"unknown named scene.*nope"):
+        named_scenes("circle6", "nope")
