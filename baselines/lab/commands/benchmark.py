@@ -79,6 +79,15 @@ def arg(*flags: str, **kwargs: Any) -> Arg:
     return Arg(flags, kwargs)
 
 
+#: ``--steps`` of the benchmarks that run whole episodes.
+CUT_STEPS = arg(
+    "--steps",
+    type=check.cli_int(1),
+    default=None,
+    help="cut every episode at this many steps (default: full)",
+)
+
+
 @dataclass(frozen=True)
 class Benchmark:
     name: str
@@ -861,12 +870,7 @@ class ShieldTiming(Policy):
     "shield",
     "VOShield filter cost per agent-step on paper4 (one-step and predictive), intervention rate",
     arg("--episodes", type=check.cli_int(1), default=10, help="episodes per variant (seeds seed, seed+1 ..)"),
-    arg(
-        "--steps",
-        type=check.cli_int(1),
-        default=None,
-        help="cut every episode at this many steps (default: full)",
-    ),
+    CUT_STEPS,
     arg(
         "--predictive-horizon",
         type=check.cli_int(2, check.MAX_HORIZON),
@@ -1005,12 +1009,7 @@ def _metrics(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
         help="agents of a generated scenario (circle, random ..)",
     ),
     arg("--episodes", type=check.cli_int(1), default=12),
-    arg(
-        "--steps",
-        type=check.cli_int(1),
-        default=None,
-        help="cut every episode at this many steps (default: full)",
-    ),
+    CUT_STEPS,
     arg(
         "--workers",
         type=check.cli_int(2, 1024),
