@@ -233,16 +233,7 @@ def scenario_from_dict(data: Any, where: str = "<scenario>", default_name: str =
     if len(agents) > check.MAX_AGENTS:
         raise fail("agents", f"{len(agents)} agents; at most {check.MAX_AGENTS} are supported")
     starts, goals, radii = [], [], []
-    for k, a in enumerate(agents):
-        f = f"agents[{k}]"
-        if not isinstance(a, dict):
-            raise fail(f, "must be a mapping with start and goal")
-        if not a.keys() <= AGENT_KEYS:
-            allowed = ", ".join(sorted(AGENT_KEYS))
-            raise fail(f"{f}.{sorted(set(a) - AGENT_KEYS, key=str)[0]}", f"unknown key; allowed: {allowed}")
-        for key in ("start", "goal"):
-            if key not in a:
-                raise fail(f"{f}.{key}", "missing")
+    for a in _entries(fail, "agents", agents, AGENT_KEYS, ("start", "goal")):
         starts.append(a["start"])
         goals.append(a["goal"])
         radii.append(a.get("radius", DEFAULT_RADIUS))
@@ -258,17 +249,7 @@ def scenario_from_dict(data: Any, where: str = "<scenario>", default_name: str =
     if len(obstacles) > check.MAX_AGENTS:
         raise fail("obstacles", f"{len(obstacles)} obstacles; at most {check.MAX_AGENTS} are supported")
     ostarts, ovel, orad = [], [], []
-    for k, o in enumerate(obstacles):
-        f = f"obstacles[{k}]"
-        if not isinstance(o, dict):
-            raise fail(f, "must be a mapping with start and velocity")
-        bad = set(o) - OBSTACLE_KEYS
-        if bad:
-            allowed = ", ".join(sorted(OBSTACLE_KEYS))
-            raise fail(f"{f}.{sorted(bad, key=str)[0]}", f"unknown key; allowed: {allowed}")
-        for key in ("start", "velocity"):
-            if key not in o:
-                raise fail(f"{f}.{key}", "missing")
+    for o in _entries(fail, "obstacles", obstacles, OBSTACLE_KEYS, ("start", "velocity")):
         ostarts.append(o["start"])
         ovel.append(o["velocity"])
         orad.append(o.get("radius", DEFAULT_OBSTACLE_RADIUS))
@@ -324,6 +305,24 @@ def _floats(values: list) -> np.ndarray:
         return np.array(values, dtype=float)
     except OverflowError:
         return np.full(np.shape(np.array(values, dtype=object)), np.inf)
+
+
+def _entries(fail, label: str, entries: list, allowed: set[str], required: tuple[str, ...]) -> list[dict]:
+    """The mappings of the list ``label`` (``agents``, ``obstacles``), each with only ``allowed``
+    keys and every ``required`` one; else ``fail(...)`` naming the entry and the key."""
+    for k, entry in enumerate(entries):
+        where = f"{label}[{k}]"
+        if not isinstance(entry, dict):
+            raise fail(where, f"must be a mapping with {' and '.join(required)}")
+        bad = set(entry) - allowed
+        if bad:
+            raise fail(
+                f"{where}.{sorted(bad, key=str)[0]}", f"unknown key; allowed: {', '.join(sorted(allowed))}"
+            )
+        for key in required:
+            if key not in entry:
+                raise fail(f"{where}.{key}", "missing")
+    return entries
 
 
 def _points(where: str, field: str, values: list) -> np.ndarray:
