@@ -404,6 +404,7 @@ class VOMPC(MPCBase):
         self.barrier = check_flag("barrier", barrier)
         self.barrier_braking = number("barrier_braking", barrier_braking, minimum=0, maximum=1, open_min=True)
         self.barrier_delta = number("barrier_delta", barrier_delta, minimum=0, maximum=0.5, open_min=True)
+        self._barrier_q = float(ndtri(1.0 - self.barrier_delta))
         self.take_over_softened = check_flag("take_over_softened", take_over_softened)
         self.slack_urgency = check_slack_urgency(slack_urgency)
         self.braking_share = check_braking_share(braking_share)
@@ -465,11 +466,10 @@ class VOMPC(MPCBase):
     def _barrier_rows(self, host, radius, nb):
         """(A, K, N, 2) normals and (A, K, N) rhs of :func:`~baselines.vo.constraints.braking_barrier`
         on the plan's velocity at steps 1..N, from the previous plan and the neighbour predictions."""
-        q = float(ndtri(1.0 - self.barrier_delta))
         return braking_barrier(host[:, None, 1:, :2], host[:, None, 1:, 2:], radius[:, None, None],
                                nb.mean[:, :, 1:, :2], nb.mean[:, :, 1:, 2:], nb.radii[:, :, None],
                                nb.pos_cov[:, :, None], nb.vel_cov, nb.active[:, :, None],
-                               nb.valid[:, :, None], self.barrier_braking * self.accel_limit, q,
+                               nb.valid[:, :, None], self.barrier_braking * self.accel_limit, self._barrier_q,
                                self._builder_options["safety_margin"],
                                self._builder_options["responsibility"])  # fmt: skip
 

@@ -30,12 +30,8 @@ SCENARIOS: dict[str, tuple[ScenarioBuilder, bool]] = {
     "random": (lambda rng, **o: random_pairs(rng=rng, **o), True),
     "crossing": (lambda rng, **o: crossing(**o), False),
     "movers": (lambda rng, **o: movers(rng=rng, **o), True),
-    "stress": (lambda rng, **o: _stress(rng, **o), True),
+    "stress": (stress, True),
 }
-
-
-def _stress(rng: np.random.Generator, **options) -> Scenario:
-    return stress(rng, **options)
 
 
 #: Families whose scene comes from a generator of its own, seeded by the reset seed, so that the
