@@ -124,13 +124,6 @@ def test_same_seed_same_first_rollout(tmp_path):
     assert not np.array_equal(a1, a3)
 
 
-def test_shield_option_fails_clearly_without_the_shield(monkeypatch):
-    train = load_train_script()
-    monkeypatch.setitem(sys.modules, "baselines.shield", None)  # import now raises ImportError
-    with pytest.raises(SystemExit, match=r"--shield needs baselines\.shield"):
-        train.shield_wrapper()
-
-
 def test_shield_sits_in_the_training_loop():
     pytest.importorskip("baselines.shield")
     train = load_train_script()
@@ -186,6 +179,24 @@ def test_several_scenes_are_dealt_to_the_training_envs(tmp_path):
             train.Args(scenes=(bad,), out="unused")
     with pytest.raises(ValueError, match="--n-envs"):
         train.Args(scenes=("circle:3", "crossing:4"), n_envs=1, out="unused")
+
+
+def test_training_on_batched_worlds_deals_scenes_and_records_real_steps(tmp_path):
+    """--batched-worlds 3 with two scenes: worlds round-robin (3 + 4 + 3 slots), one shared
+    space, the same scaling as the ParallelEnv path; no --shield with it."""
+    train = load_train_script()
+    args = train.Args(scenes=("circle:3", "crossing:4"), batched_worlds=3, n_steps=8, batch_size=20,
+                      n_epochs=1, total_timesteps=80, eval_every=0, eval_episodes=1, checkpoint_every=0,
+                      progress=False, max_steps=20, out=str(tmp_path / "batched"))  # fmt: skip
+    venv = train.make_vec_env(args)
+    assert venv.num_envs == 10 and venv.env.world_capacity().tolist() == [3, 4, 3]
+    parallel = train.make_vec_env(train.Args(scenes=args.scenes, n_envs=3, out="unused"))
+    np.testing.assert_array_equal(venv.obs_scale, parallel.envs[0].scale)
+    record = train.train(args)
+    assert record["timesteps"] >= 80 and 0 < record["real_agent_steps"] <= record["timesteps"]
+    assert set(record["final_eval"]["per_scene"]) == {"circle:3", "crossing:4"}
+    with pytest.raises(ValueError, match="--shield"):
+        train.Args(batched_worlds=2, shield=True, out="unused")
 
 
 def test_train_script_end_to_end_then_evaluate(tmp_path):

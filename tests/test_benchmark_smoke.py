@@ -175,6 +175,27 @@ def test_sweep_benchmark_json(sweep_result):
     assert_met_or_not(sweep_result)
 
 
+@pytest.fixture(scope="module")
+def batched_result(tmp_path_factory) -> dict:
+    command = "batched --n-agents 3 --worlds 1 4 --seconds 0.05 --train-timesteps 96 --train-worlds 2"
+    return run_bench(tmp_path_factory, command, "| BatchedEnv | 4 |")
+
+
+def test_batched_benchmark_json(batched_result):
+    assert_finite(batched_result)
+    rows = batched_result["rows"]
+    assert [(r["env"], r["worlds"]) for r in rows] == [
+        ("ParallelEnv", 1),
+        ("BatchedEnv", 1),
+        ("BatchedEnv", 4),
+    ]
+    assert all(r["agent_steps_per_s"] > 0 for r in rows) and rows[0]["ratio"] == 1.0
+    runs = batched_result["training"]
+    assert [r["kind"] for r in runs] == ["parallel", "batched"] and all(r["slots"] == 6 for r in runs)
+    assert 0 < runs[1]["real_steps"] <= runs[1]["slot_steps"]
+    assert_met_or_not(batched_result)
+
+
 # ---------------------------------------------------------------------------- registry
 
 
@@ -183,7 +204,7 @@ def test_registry_lists_every_benchmark_and_all():
         [sys.executable, str(SCRIPT), "--help"], cwd=ROOT, capture_output=True, text=True, timeout=60
     )
     assert proc.returncode == 0, proc.stderr
-    for name in ("env", "planner", "shield", "sweep", "all"):
+    for name in ("env", "batched", "planner", "shield", "sweep", "all"):
         assert name in proc.stdout
 
 
@@ -191,7 +212,7 @@ def test_all_builds_default_arguments_of_every_benchmark(monkeypatch):
     """``all`` runs each benchmark with its defaults: those must parse (no run here: too slow)."""
     from baselines.lab.commands import benchmark as module
 
-    assert list(module.BENCHMARKS) == ["env", "planner", "shield", "sweep", "load"]
+    assert list(module.BENCHMARKS) == ["env", "batched", "planner", "shield", "sweep", "load"]
     for bench in module.BENCHMARKS.values():
         args = module.default_args(bench)
         assert vars(args)

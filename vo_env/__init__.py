@@ -9,6 +9,7 @@ from __future__ import annotations
 from typing import Any
 
 from vo_env.aec import env
+from vo_env.batched import BatchedEnv, batched_env
 from vo_env.catalogue import SCENARIOS, make_scenario
 from vo_env.dynamics import DoubleIntegrator, Dynamics
 from vo_env.env import VOParallelEnv
@@ -30,6 +31,7 @@ register_envs()
 __all__ = [
     "PAPER_W",
     "SCENARIOS",
+    "BatchedEnv",
     "DoubleIntegrator",
     "Dynamics",
     "NoiseSpec",
@@ -37,6 +39,7 @@ __all__ = [
     "Scenario",
     "ScenarioFileError",
     "VOParallelEnv",
+    "batched_env",
     "env",
     "env_id",
     "load_scenario_file",

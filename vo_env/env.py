@@ -113,6 +113,7 @@ from vo_env.catalogue import make_scenario, scenario_limits, scenario_uses_rng, 
 from vo_env.dynamics import DoubleIntegrator, Dynamics
 from vo_env.metrics import EpisodeStats
 from vo_env.noise import NoiseSpec, cholesky_psd
+from vo_env.observation import NEIGHBOR_FEATURES, SELF_FEATURES, build_observations, measure
 from vo_env.recording import EpisodeLog
 from vo_env.scenario_file import load_scenario_file
 from vo_env.scenarios import (
@@ -123,8 +124,6 @@ from vo_env.scenarios import (
 from vo_env.sensing import nearest_neighbors
 from vo_env.simulator import World
 
-SELF_FEATURES = 11
-NEIGHBOR_FEATURES = 6
 COLLISION_MODES = ("continue", "terminate", "end")
 #: Steps of reference states computed at once and sliced per step (bounded memory for long runs).
 REFERENCE_BLOCK = 64
@@ -243,8 +242,10 @@ class VOParallelEnv(ParallelEnv):
         self.state_space = gymnasium.spaces.Box(
             -np.inf, np.inf, (6 * len(self.possible_agents) + 4 * m,), np.float32
         )
-        self._meas_factor = cholesky_psd(self.noise.measurement_covariance())
-        self._self_factor = cholesky_psd(self.noise.self_measurement_covariance())
+        self._factors_t = (
+            np.ascontiguousarray(cholesky_psd(self.noise.measurement_covariance()).T),
+            np.ascontiguousarray(cholesky_psd(self.noise.self_measurement_covariance()).T),
+        )
         self.np_random, _ = seeding.np_random(None)
         self.agents: list[str] = []
         self._agent_set: frozenset[str] = frozenset()
@@ -265,11 +266,7 @@ class VOParallelEnv(ParallelEnv):
     def reset(self, seed: int | None = None, options: dict | None = None):
         if seed is not None or self.world is None:
             self.np_random, _ = seeding.np_random(seed)
-        if self._scenario_name is not None and scenario_uses_rng(self._scenario_name):
-            scene_rng = scene_generator(self._scenario_name, seed, self.np_random)
-            built = make_scenario(self._scenario_name, scene_rng, **self._scenario_options)
-            self.scenario = built.with_options(**self._overrides) if self._overrides else built
-        sc = self.scenario
+        self.scenario = sc = self.scene_for_reset(seed, self.np_random)
         self.world = World(sc.starts, sc.radii, sc.obstacle_starts, sc.obstacle_velocities,
                            sc.obstacle_radii, dynamics=self.dynamics, noise=self.noise)  # fmt: skip
         if len(self._all_rows) != sc.n_agents:
@@ -295,6 +292,14 @@ class VOParallelEnv(ParallelEnv):
             self.render()
         return observations, infos
 
+    def scene_for_reset(self, seed: int | None, rng: np.random.Generator) -> Scenario:
+        """The scene an episode reset with ``seed`` plays: drawn from ``rng`` for a seeded family."""
+        if self._scenario_name is None or not scenario_uses_rng(self._scenario_name):
+            return self.scenario
+        built = make_scenario(self._scenario_name, scene_generator(self._scenario_name, seed, rng),
+                              **self._scenario_options)  # fmt: skip
+        return built.with_options(**self._overrides) if self._overrides else built
+
     def step(self, actions: dict[str, Any]):
         if self.world is None:
             raise RuntimeError("call reset() before step()")
@@ -314,14 +319,7 @@ class VOParallelEnv(ParallelEnv):
         at_goal_live = at_goal & live
         newly = at_goal_live & ~self._reached
         self._reached |= at_goal_live
-        rw = sc.reward
-        rewards_all = (
-            rw.progress * (self._goal_dist - goal_dist)
-            + rw.collision * collided
-            + rw.effort * u_sq
-            + rw.goal * newly
-            + rw.at_goal * at_goal_live
-        )
+        rewards_all = sc.reward.step_rewards(self._goal_dist - goal_dist, collided, u_sq, newly, at_goal_live)
         self._goal_dist = goal_dist
 
         done = at_goal_live if self.terminate_on_goal else np.zeros(sc.n_agents, dtype=bool)
@@ -413,29 +411,15 @@ class VOParallelEnv(ParallelEnv):
         n = sc.n_agents
         rng = self.np_random
         entities = self._entity_states()
-        radii = world.radii
         idx, _ = nearest_neighbors(entities[:, :2], n, self.max_neighbors, self.sensing_radius)
-        valid = idx >= 0
-        safe_idx = np.where(valid, idx, 0)
-        # one independent measurement per (observer, neighbour) pair; drawn for every slot so
-        # the random stream does not depend on who is in range
-        noise = self.noise.standard_normal(rng, (n, self.max_neighbors, 4)) @ self._meas_factor.T
-        meas = entities[safe_idx] + noise
-        own = world.x + self.noise.standard_normal(rng, (n, 4)) @ self._self_factor.T
-        nb_radii = np.where(valid, radii[safe_idx], 0.0)
-
-        k = self.n_neighbors
-        obs = np.empty((n, SELF_FEATURES + NEIGHBOR_FEATURES * k), dtype=np.float32)
-        obs[:, 0:4] = own
-        obs[:, 4:6] = sc.goals - own[:, :2]
-        obs[:, 6:8] = reference[:, 0, :2] - own[:, :2]
-        obs[:, 8:10] = reference[:, 0, 2:]
-        obs[:, 10] = sc.radii
-        if k:
-            nb = obs[:, SELF_FEATURES:].reshape(n, k, NEIGHBOR_FEATURES)  # a view into obs
-            nb[:, :, 0:4] = np.where(valid[:, :k, None], meas[:, :k] - own[:, None, :], 0.0)
-            nb[:, :, 4] = nb_radii[:, :k]
-            nb[:, :, 5] = valid[:, :k]
+        meas = measure(
+            rng, self.noise, self._factors_t, world.x[None], entities[None], world.radii[None], idx[None]
+        )
+        obs = build_observations(
+            meas, sc.goals[None], reference[None, :, 0], sc.radii[None], self.n_neighbors
+        )[0]
+        own, valid, safe_idx = meas.own[0], meas.valid[0], meas.safe_index[0]
+        nb_states, nb_radii = meas.states[0], meas.radii[0]
 
         step = world.time_step
         t = step * self.dt
@@ -485,7 +469,7 @@ class VOParallelEnv(ParallelEnv):
                 "dt": dt,
                 "neighbors": {
                     "ids": idx[i, m],
-                    "states": meas[i, m],
+                    "states": nb_states[i, m],
                     "radii": nb_radii[i, m],
                     "is_agent": is_agent[i, m],
                     "active": active[i, m],

@@ -17,7 +17,7 @@ from functools import lru_cache
 import numpy as np
 from scipy.spatial import cKDTree
 
-from vo_env.sensing import BRUTE_FORCE_MAX
+from vo_env.sensing import BRUTE_FORCE_MAX, center_distances, observer_distances
 
 #: For teams larger than BRUTE_FORCE_MAX, clearances are computed exactly only for pairs
 #: closer than this many metres beyond the sum of the two largest radii (larger ones are
@@ -33,8 +33,7 @@ def pairwise_distances(positions: np.ndarray) -> np.ndarray:
     pos = np.asarray(positions, dtype=float)
     if pos.shape[-1:] != (2,):
         raise ValueError(f"positions must have shape (..., n, 2), got {pos.shape}")
-    diff = pos[..., None, :, :] - pos[..., :, None, :]
-    dist = np.hypot(diff[..., 0], diff[..., 1])
+    dist = center_distances(pos, pos)
     n = pos.shape[-2]
     dist[..., np.arange(n), np.arange(n)] = np.inf
     return dist
@@ -84,6 +83,65 @@ def close_pairs(
     d = np.linalg.norm(positions[i] - positions[j], axis=1)
     keep = d - radii[i] - radii[j] < margin
     return i[keep], j[keep], d[keep], min_distance
+
+
+def batched_contacts(
+    positions: np.ndarray,
+    radii: np.ndarray,
+    present: np.ndarray,
+    n_agents: int,
+    margin: float = CLEARANCE_HORIZON,
+    distances: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Which agents touch another entity, in each of B worlds at once.
+
+    Args:
+        positions: (B, E, 2) entity slots, agents first (m); radii: (B, E) m; present: (B, E)
+            bool (absent slots touch no one); n_agents: the agent slots per world.
+        distances: optional (B, n_agents, E) :func:`vo_env.sensing.observer_distances` of
+            ``positions`` if the caller has them (brute-force sizes only).
+
+    Returns:
+        (collided, nearest): (B, n_agents) bool, agents in collision now (with an agent or an
+        obstacle; obstacle-obstacle contacts do not count), and each agent's smallest clearance
+        to any other entity, capped at ``margin`` (m). Clearances subtract the lower slot's radius
+        first, as :func:`close_pairs` does, so both give the same answers bit for bit.
+    """
+    b, n_entities = positions.shape[:2]
+    if n_entities > BRUTE_FORCE_MAX:
+        collided = np.zeros((b, n_agents), dtype=bool)
+        nearest = np.full((b, n_agents), margin)
+        for w in range(b):
+            slots = np.flatnonzero(present[w])
+            n_w = int(np.count_nonzero(slots < n_agents))
+            i, j, d, _ = close_pairs(positions[w, slots], radii[w, slots], n_w, margin)
+            if len(d):
+                clear = d - radii[w, slots[i]] - radii[w, slots[j]]
+                near = nearest[w]
+                np.minimum.at(near, slots[i], clear)
+                agent_j = j < n_w
+                np.minimum.at(near, slots[j[agent_j]], clear[agent_j])
+                contact = clear < 0.0
+                collided[w, slots[i[contact]]] = True
+                collided[w, slots[j[contact & agent_j]]] = True
+        return collided, nearest
+    if distances is None:
+        distances = observer_distances(positions, n_agents, present)
+    r_agent = radii[:, :n_agents, None]
+    r_other = radii[:, None, :]
+    later = _later_slot(n_agents, n_entities)  # (i, j): j > i, so i's radius goes first
+    clear = distances - np.where(later, r_agent, r_other) - np.where(later, r_other, r_agent)
+    agents_present = present[:, :n_agents]
+    collided = (clear < 0.0).any(axis=-1) & agents_present
+    return collided, np.where(agents_present, np.minimum(clear.min(axis=-1), margin), margin)
+
+
+@lru_cache(maxsize=16)
+def _later_slot(n: int, e: int) -> np.ndarray:
+    """(n, e) read-only bool mask of the slot pairs (i, j) with j > i."""
+    mask = np.arange(e)[None, :] > np.arange(n)[:, None]
+    mask.flags.writeable = False
+    return mask
 
 
 @lru_cache(maxsize=16)

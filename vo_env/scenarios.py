@@ -48,6 +48,28 @@ class RewardSpec:
     goal: float = 10.0  # once, on reaching the goal
     at_goal: float = 0.0  # per step an agent still acting is at its goal (terminate_on_goal=False)
 
+    def step_rewards(
+        self,
+        progress: np.ndarray,
+        collided: np.ndarray,
+        action_sq: np.ndarray,
+        reached_now: np.ndarray,
+        at_goal: np.ndarray,
+    ) -> np.ndarray:
+        """Per-agent rewards of one step; every argument has the agents' shape, (n,) or (B, N).
+
+        ``progress``: decrease of the distance to goal (m); ``collided``: in collision now;
+        ``action_sq``: |u|^2 (m^2/s^4); ``reached_now``: reached the goal this step;
+        ``at_goal``: acting and at the goal.
+        """
+        return (
+            self.progress * progress
+            + self.collision * collided
+            + self.effort * action_sq
+            + self.goal * reached_now
+            + self.at_goal * at_goal
+        )
+
 
 #: The names of the reward weights (scenario files and the env's ``reward`` option accept these).
 REWARD_WEIGHTS = frozenset(f.name for f in fields(RewardSpec))

@@ -414,6 +414,144 @@ def env_benchmark(args: argparse.Namespace) -> BenchResult:
     return BenchResult(data, "\n".join(lines), notes)
 
 
+# ----------------------------------------------------------------------------------------
+# batched: the batched env against the ParallelEnv, and PPO on each
+
+#: The learned-policy issue's targets: agent-steps/s of the batched env at N = 12, and PPO's
+#: end-to-end real agent-steps/s.
+BATCHED_TARGET_RATE = 1e6
+TRAIN_TARGET_RATE = 2e4
+
+
+def _time_batched(n_worlds: int, n_agents: int, seconds: float, seed: int) -> tuple[int, float]:
+    """(agent-steps done, seconds) of the batched env's step loop, zero actions, auto-resets inside."""
+    import vo_env
+
+    batch = vo_env.batched_env("circle", n_worlds, n_agents=n_agents)
+    batch.reset(seed=seed)
+    actions = np.zeros((n_worlds, batch.max_agents, 2))
+    for _ in range(5):
+        batch.step(actions)
+    clock = time.perf_counter
+    start, done = clock(), 0
+    while clock() - start < seconds:
+        _, _, _, _, info = batch.step(actions)
+        done += int(info["acted"].sum())
+    return done, clock() - start
+
+
+def _time_ppo(kind: str, n_agents: int, n_worlds: int, timesteps: int, seed: int) -> dict[str, Any]:
+    """End-to-end SB3 PPO on the ParallelEnv slots (``kind="parallel"``) or the batched ones."""
+    import torch
+    from stable_baselines3 import PPO
+
+    import vo_env
+    from agents.batched_vec_env import BatchedVecEnv
+    from agents.vec_env import MultiAgentVecEnv
+    from agents.wrappers import ScaleActions, ScaleObservations, observation_scale
+
+    torch.set_num_threads(1)
+    options = {"n_agents": n_agents, "on_collision": "terminate", "terminate_on_goal": False}
+    if kind == "parallel":
+
+        def make():
+            return ScaleObservations(ScaleActions(vo_env.parallel_env("circle", **options)))
+
+        venv: Any = MultiAgentVecEnv([make] * n_worlds)
+    else:
+        batch = vo_env.batched_env("circle", n_worlds, **options)
+        venv = BatchedVecEnv(batch, observation_scale(batch.n_neighbors), batch.accel_limit)
+    n_steps = max(1, 16384 // venv.num_envs)
+    model = PPO("MlpPolicy", venv, n_steps=n_steps, batch_size=2048, n_epochs=10, seed=seed, device="cpu")
+    start = time.perf_counter()
+    model.learn(total_timesteps=timesteps)
+    seconds = time.perf_counter() - start
+    steps = model.num_timesteps
+    real = venv.real_steps if kind == "batched" else None
+    return {"kind": kind, "worlds": n_worlds, "slots": venv.num_envs, "n_steps": n_steps, "seconds": seconds,
+            "slot_steps": steps, "real_steps": real, "slot_steps_per_s": steps / seconds,
+            "real_steps_per_s": None if real is None else real / seconds}  # fmt: skip
+
+
+@benchmark(
+    "batched",
+    "agent-steps/s of the batched env (B worlds) vs the ParallelEnv, and SB3 PPO end to end on each",
+    arg("--n-agents", type=check.cli_int(2, 64), default=12, help="agents per world (a circle swap)"),
+    arg(
+        "--worlds",
+        type=check.cli_int(1, 1 << 16),
+        nargs="+",
+        default=[1, 64, 256, 1024],
+        help="batch sizes B",
+    ),
+    arg("--seconds", type=check.cli_float(0.0, open_min=True), default=3.0, help="timed seconds per row"),
+    arg(
+        "--train-timesteps",
+        type=check.cli_int(0),
+        default=65536,
+        help="PPO agent-steps per run (0: skip PPO)",
+    ),
+    arg("--train-worlds", type=check.cli_int(1), default=16, help="worlds (or ParallelEnvs) in the PPO runs"),
+    arg("--seed", type=check.cli_int(0), default=0),
+)
+def batched_benchmark(args: argparse.Namespace) -> BenchResult:
+    import vo_env
+
+    n = args.n_agents
+    env = vo_env.parallel_env("circle", n_agents=n)
+    env.reset(seed=args.seed)
+    time_env_steps(env, fixed_actions(env), 20)
+    done, seconds = time_env_steps(env, fixed_actions(env), 10**9, args.seconds)
+    rows = [{"env": "ParallelEnv", "worlds": 1, "agent_steps_per_s": done * n / seconds}]
+    for b in args.worlds:
+        done, seconds = _time_batched(b, n, args.seconds, args.seed)
+        rows.append({"env": "BatchedEnv", "worlds": b, "agent_steps_per_s": done / seconds})
+        print(f"  batched B={b:<5d} {done / seconds:12,.0f} agent-steps/s", file=sys.stderr, flush=True)
+    base = rows[0]["agent_steps_per_s"]
+    lines = ["| env | worlds B | agent-steps/s | vs ParallelEnv |", "|---|---:|---:|---:|"]
+    for r in rows:
+        r["ratio"] = r["agent_steps_per_s"] / base
+        lines.append(f"| {r['env']} | {r['worlds']} | {r['agent_steps_per_s']:,.0f} | {r['ratio']:.1f}x |")
+    best = max(r["agent_steps_per_s"] for r in rows[1:]) if len(rows) > 1 else None
+    targets = [make_target("batched env", f">= {BATCHED_TARGET_RATE:,.0f} agent-steps/s at N = {n}",
+                           None if best is None else f"{best:,.0f}",
+                           None if best is None else best >= BATCHED_TARGET_RATE)]  # fmt: skip
+    training = []
+    if args.train_timesteps:
+        for kind in ("parallel", "batched"):
+            run = _time_ppo(kind, n, args.train_worlds, args.train_timesteps, args.seed)
+            training.append(run)
+            print(
+                f"  PPO on {kind}: {run['slot_steps_per_s']:,.0f} slot-steps/s", file=sys.stderr, flush=True
+            )
+        lines += [
+            "",
+            "| PPO on | slots | slot-steps/s | real agent-steps/s | seconds |",
+            "|---|---:|---:|---:|---:|",
+        ]
+        for run in training:
+            real = "n/a" if run["real_steps_per_s"] is None else f"{run['real_steps_per_s']:,.0f}"
+            lines.append(f"| {run['kind']} | {run['slots']} | {run['slot_steps_per_s']:,.0f} | {real} | "
+                         f"{run['seconds']:.1f} |")  # fmt: skip
+        rate = training[-1]["real_steps_per_s"]
+        targets.append(make_target("PPO end to end", f">= {TRAIN_TARGET_RATE:,.0f} real agent-steps/s",
+                                   f"{rate:,.0f}", rate >= TRAIN_TARGET_RATE))  # fmt: skip
+    notes = [
+        f"Circle swap of {n} agents per world, default options (noise on, scale 1), zero actions, "
+        f"{args.seconds:g} s per row; the batched env resets worlds inside the timing. Counted: agent "
+        "slots that acted. VMAS is not in the lock, so it is not timed here.",
+        "PPO: SB3 PPO, MlpPolicy, batch 2048, 10 epochs, rollouts of about 16,384 slot-steps, one torch "
+        f"thread, {args.train_worlds} worlds (ParallelEnvs behind MultiAgentVecEnv, or one BatchedEnv "
+        "behind BatchedVecEnv), terminate_on_goal=False and on_collision='terminate' (train.py "
+        "--hold-goal). 'Real' agent-steps exclude padding slots.",
+        *[target_note(t) for t in targets],
+    ]
+    config = {key: getattr(args, key) for key in ("n_agents", "worlds", "seconds", "train_timesteps",
+                                                  "train_worlds", "seed")}  # fmt: skip
+    data = {"config": config, "rows": rows, "training": training, "targets": targets}
+    return BenchResult(data, "\n".join(lines), notes)
+
+
 def _fmt_rate(x: float | None) -> str:
     """Steps/s for the table: thousands separators, 2 significant digits below 10."""
     if not x:

@@ -15,6 +15,9 @@ How it works, in one file (CleanRL style):
 * ``agents.vec_env.MultiAgentVecEnv`` makes every agent of every env one SB3 vector slot
   (one shared network), handling agents that finish early; ``--total-timesteps`` therefore
   counts *agent*-steps (``n_envs * n_agents`` per env step);
+* ``--batched-worlds B`` replaces both with one ``vo_env.batched_env`` of B worlds behind
+  ``agents.batched_vec_env.BatchedVecEnv`` (the same world and observations, stepped in one
+  NumPy call; slots that do not act are padding and are counted apart, ``real_agent_steps``);
 * every ``--eval-every`` agent-steps the current model is saved and evaluated with
   ``baselines.lab.evaluation.evaluate`` (the same code as ``vo-env evaluate``) on seeds
   ``eval_seed ..`` which training never uses (training envs are seeded from 10^9 on);
@@ -52,6 +55,7 @@ from stable_baselines3.common.callbacks import BaseCallback, CallbackList, Check
 from stable_baselines3.common.logger import configure
 
 import vo_env
+from agents.batched_vec_env import BatchedVecEnv
 from agents.sb3_policy import ADAPTER_ATTR, trust_model_file
 from agents.vec_env import MultiAgentVecEnv
 from agents.wrappers import ObsScales, ScaleActions, ScaleObservations, observation_scale
@@ -89,6 +93,9 @@ class Args:
                                   "envs and all evaluated; overrides --scenario and --n-agents")  # fmt: skip
     noise_scale: float = opt(1.0, "process/measurement noise scale s (s * W)")
     n_envs: int = opt(4, "parallel training envs; SB3 sees n_envs * n_agents vector slots")
+    batched_worlds: int = opt(0, "train on one batched env (vo_env.batched) of this many worlds instead of "
+                              "--n-envs ParallelEnvs; world j plays scene j %% len(scenes); not with "
+                              "--shield (0: ParallelEnvs)")  # fmt: skip
     on_collision: str = opt("terminate", "training env's collision handling (evaluation always uses "
                             "'continue')", choices=("continue", "terminate", "end"))  # fmt: skip
     max_steps: int | None = opt(None, "override the scenario's episode step limit (training envs only)")
@@ -147,7 +154,16 @@ class Args:
         self.scenes = tuple(str(entry) for entry in self.scenes)
         for entry in self.scenes:
             parse_scene(entry)  # ValueError naming the entry
-        if self.scenes and self.n_envs < len(self.scenes):
+        if self.batched_worlds < 0:
+            raise ValueError("--batched-worlds must be >= 0")
+        if self.batched_worlds and self.shield:
+            raise ValueError(
+                "--batched-worlds cannot be combined with --shield (the shield wraps ParallelEnvs)"
+            )
+        if self.batched_worlds and self.batched_worlds < len(self.scenes):
+            raise ValueError(f"--batched-worlds ({self.batched_worlds}) must be >= the number of --scenes "
+                             f"({len(self.scenes)})")  # fmt: skip
+        if self.scenes and self.n_envs < len(self.scenes) and not self.batched_worlds:
             raise ValueError(f"--n-envs ({self.n_envs}) must be >= the number of --scenes "
                              f"({len(self.scenes)})")  # fmt: skip
         if self.name is None:
@@ -249,14 +265,9 @@ def env_options(args: Args, training: bool, scene: tuple[str, int] | None = None
 
 
 def shield_wrapper() -> EnvWrapper:
-    """The shield env wrapper, imported lazily (it is developed separately)."""
-    try:
-        from baselines.shield import ShieldWrapper
-    except ImportError as exc:
-        raise SystemExit(
-            f"--shield needs baselines.shield.ShieldWrapper, which cannot be imported here ({exc}); "
-            "train without --shield until the shield is available"
-        ) from None
+    """The shield env wrapper (imported here: the shield and its solvers load only when asked for)."""
+    from baselines.shield import ShieldWrapper
+
     return ShieldWrapper
 
 
@@ -287,14 +298,27 @@ def make_env_fn(
     return make
 
 
-def make_vec_env(args: Args, env_wrapper: EnvWrapper | None = None) -> MultiAgentVecEnv:
-    """``n_envs`` training envs; with several scenes, env ``j`` runs scene ``j % len(scenes)``."""
+def make_vec_env(args: Args, env_wrapper: EnvWrapper | None = None) -> MultiAgentVecEnv | BatchedVecEnv:
+    """``n_envs`` training envs (or ``batched_worlds`` worlds); env (world) ``j`` runs scene
+    ``j % len(scenes)``."""
     scenes = scene_list(args)
+    if args.batched_worlds:
+        if env_wrapper is not None:
+            raise ValueError("--batched-worlds takes no env wrapper (the shield wraps ParallelEnvs)")
+        options = env_options(args, training=True)
+        del options["scenario"]
+        options.pop("n_agents", None)
+        world_options = []
+        for j in range(args.batched_worlds):
+            name, count = scenes[j % len(scenes)]
+            world_options.append({"scenario": name, **({"n_agents": count} if count else {})})
+        batch = vo_env.batched_env(scenes[0][0], args.batched_worlds, world_options=world_options, **options)
+        return BatchedVecEnv(batch, obs_scale(args, batch.n_neighbors), batch.accel_limit)
     fns = [make_env_fn(args, env_wrapper, scenes[j % len(scenes)]) for j in range(args.n_envs)]
     return MultiAgentVecEnv(fns)
 
 
-def make_model(args: Args, venv: MultiAgentVecEnv) -> BaseAlgorithm:
+def make_model(args: Args, venv: MultiAgentVecEnv | BatchedVecEnv) -> BaseAlgorithm:
     """The SB3 model, seeded, with the adapter settings that ``SB3Policy`` needs attached."""
     arch = list(args.net_arch)
     if args.algo == "ppo":
@@ -315,10 +339,13 @@ def make_model(args: Args, venv: MultiAgentVecEnv) -> BaseAlgorithm:
         )  # fmt: skip
     # the model's own seed() call seeded envs with `seed + j`; move training off evaluation seeds
     venv.seed(TRAIN_SEED_BASE + 1000 * args.seed)
-    base = venv.envs[0]
+    if isinstance(venv, BatchedVecEnv):
+        scale, action_scale = venv.obs_scale, venv.action_scale
+    else:
+        scale, action_scale = venv.envs[0].scale, venv.envs[0].unwrapped.accel_limit
     setattr(model, ADAPTER_ATTR, {
-        "obs_scale": base.scale.tolist(),
-        "action_scale": float(base.unwrapped.accel_limit),
+        "obs_scale": scale.tolist(),
+        "action_scale": float(action_scale),
         "env_options": env_options(args, training=True),
         "scenes": [env_options(args, training=True, scene=sc) for sc in scene_list(args)],
         "shield": args.shield,
@@ -434,7 +461,8 @@ def train(args: Args, env_wrapper: EnvWrapper | None = None) -> dict[str, Any]:
     if args.progress and not use_rich:
         callbacks.append(TqdmProgress(args.total_timesteps))
     where = " + ".join(args.scenes) if args.scenes else args.scenario
-    print(f"training {args.algo} on {where} ({slots} agent slots in {args.n_envs} envs) "
+    holder = f"{args.batched_worlds} batched worlds" if args.batched_worlds else f"{args.n_envs} envs"
+    print(f"training {args.algo} on {where} ({slots} agent slots in {holder}) "
           f"for {args.total_timesteps:,d} agent-steps -> {out}",
           flush=True)  # fmt: skip
     t0 = time.perf_counter()
@@ -452,6 +480,7 @@ def train(args: Args, env_wrapper: EnvWrapper | None = None) -> dict[str, Any]:
         "timesteps": int(model.num_timesteps),
         "train_time_s": train_time,
         "agent_steps_per_s": model.num_timesteps / train_time,
+        "real_agent_steps": getattr(venv, "real_steps", None),  # batched: slots that acted (no padding)
         "final_eval": final,
         "final_eval_seeds": [args.eval_seed, args.eval_seed + args.eval_episodes - 1],
         "evals": evaluator.history,

@@ -1,0 +1,172 @@
+"""An SB3 ``VecEnv`` over the agent slots of a :class:`vo_env.batched.BatchedEnv`.
+
+Slot ``s`` is agent ``slot_agent[s]`` of world ``slot_world[s]``: every agent slot that world's
+scene options can fill (a world whose team size is fixed by its options gets exactly that many
+slots, so a batch of worlds of different sizes has no empty slots). One shared policy acts for
+all. Per slot, SB3's conventions, as :class:`agents.vec_env.MultiAgentVecEnv` follows them:
+
+* an agent that acts reports its reward; when it terminates or is truncated its slot reports
+  ``done=True`` with ``info["terminal_observation"]``, ``info["TimeLimit.truncated"]``,
+  ``info["episode"] = {"r", "l", "t"}`` and ``info["is_success"]`` (at its goal at the end);
+* a slot whose agent does not act (it finished while its world goes on, or its world's scene
+  has fewer agents) is *padding*: observation zero, reward 0, ``done=True``,
+  ``info["padding"] = True``, its action dropped. :attr:`real_steps` and
+  :attr:`padding_steps` count both kinds; with ``terminate_on_goal=False`` and worlds of
+  fixed team size there is no padding at all;
+* a world whose agents are all done is reset in the same step (the batched env's auto-reset).
+
+Observations are multiplied by ``obs_scale`` and actions by ``action_scale`` (a policy that acts
+in [-1, 1] with ``action_scale = accel_limit``), as the ``ScaleObservations`` and
+``ScaleActions`` wrappers do for PettingZoo envs.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Iterable, Sequence
+from typing import Any
+
+import gymnasium
+import numpy as np
+from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices, VecEnvObs, VecEnvStepReturn
+
+from vo_env.batched import BatchedEnv
+
+
+class BatchedVecEnv(VecEnv):
+    """SB3 vector slots over the agents of a batched env (see the module docstring).
+
+    Args:
+        env: the batched env.
+        obs_scale: optional (D,) multiplier of every observation.
+        action_scale: physical action = ``action_scale`` * policy action (m/s^2 per unit).
+    """
+
+    def __init__(
+        self, env: BatchedEnv, obs_scale: np.ndarray | None = None, action_scale: float = 1.0
+    ) -> None:
+        self.env = env
+        dim = env.single_observation_space.shape[0]
+        self.obs_scale = None if obs_scale is None else np.asarray(obs_scale, dtype=np.float32)
+        if self.obs_scale is not None and self.obs_scale.shape != (dim,):
+            raise ValueError(f"obs_scale must have shape ({dim},), got {self.obs_scale.shape}")
+        if not (np.isfinite(action_scale) and action_scale > 0):
+            raise ValueError(f"action_scale must be a positive number, got {action_scale!r}")
+        self.action_scale = float(action_scale)
+        caps = env.world_capacity()
+        self.slot_world = np.repeat(np.arange(env.num_worlds), caps)
+        self.slot_agent = np.concatenate([np.arange(c) for c in caps])
+        n_slots = len(self.slot_world)
+        bound = env.accel_limit / self.action_scale
+        act_space = gymnasium.spaces.Box(-bound, bound, (2,), np.float32)
+        obs_space = gymnasium.spaces.Box(-np.inf, np.inf, (dim,), np.float32)
+        super().__init__(n_slots, obs_space, act_space)
+        self._seed: int | None = None
+        self._ep_return = np.zeros(n_slots)
+        self._ep_length = np.zeros(n_slots, dtype=np.int64)
+        self._actions: np.ndarray | None = None
+        self._t0 = time.perf_counter()
+        self.real_steps = 0
+        self.padding_steps = 0
+
+    def _slots(self, array: np.ndarray) -> np.ndarray:
+        """The (B, N, ...) array's entries in slot order, (S, ...)."""
+        return array[self.slot_world, self.slot_agent]
+
+    def _scaled(self, obs: np.ndarray) -> np.ndarray:
+        return obs if self.obs_scale is None else obs * self.obs_scale
+
+    # ----------------------------------------------------------------- seeding / reset
+    def seed(self, seed: int | None = None) -> list[int | None]:
+        """Reset the batch with ``seed`` at the next :meth:`reset` (world ``j`` from ``seed + j``)."""
+        self._seed = None if seed is None else int(seed)
+        return [None if seed is None else int(seed) + int(j) for j in self.slot_world]
+
+    def reset(self) -> VecEnvObs:
+        obs, _ = self.env.reset(seed=self._seed)
+        self._seed = None
+        self._ep_return[:] = 0.0
+        self._ep_length[:] = 0
+        self._reset_seeds()
+        self.reset_infos = [{} for _ in range(self.num_envs)]
+        return self._scaled(self._slots(obs))
+
+    # ----------------------------------------------------------------- stepping
+    def step_async(self, actions: np.ndarray) -> None:
+        self._actions = np.asarray(actions)
+
+    def step_wait(self) -> VecEnvStepReturn:
+        if self._actions is None:
+            raise RuntimeError("step_wait() called without step_async()")
+        actions, self._actions = self._actions, None
+        env = self.env
+        full = np.zeros((env.num_worlds, env.max_agents, 2))
+        full[self.slot_world, self.slot_agent] = actions.reshape(self.num_envs, 2) * self.action_scale
+        obs, rewards, terminated, truncated, info = env.step(full)
+        acted = self._slots(info["acted"])
+        ended = self._slots(terminated | truncated) & acted
+        rewards_s = np.where(acted, self._slots(rewards), 0.0)
+        self._ep_return += rewards_s
+        self._ep_length += acted
+        n_real = int(acted.sum())
+        self.real_steps += n_real
+        self.padding_steps += self.num_envs - n_real
+        live_next = self._slots(info["live"])
+        world_reset = info["world_done"][self.slot_world]
+        # a slot shows an observation if its agent acts next step (a reset world's first one);
+        # padding shows zeros
+        obs_s = np.where(live_next[:, None], self._slots(obs), np.float32(0.0))
+        dones = ~acted | ended
+        infos: list[dict[str, Any]] = [{} for _ in range(self.num_envs)]
+        for s in np.flatnonzero(~acted).tolist():
+            infos[s]["padding"] = True
+        if ended.any():
+            final = self._slots(info["final_observation"])
+            truncated_s = self._slots(truncated)
+            success = self._slots(info["goal_reached"])
+            t = round(time.perf_counter() - self._t0, 6)
+            for s in np.flatnonzero(ended).tolist():
+                infos[s]["terminal_observation"] = self._scaled(final[s]).astype(np.float32)
+                infos[s]["TimeLimit.truncated"] = bool(truncated_s[s])
+                infos[s]["episode"] = {"r": float(self._ep_return[s]), "l": int(self._ep_length[s]), "t": t}
+                infos[s]["is_success"] = bool(success[s])
+            self._ep_return[ended] = 0.0
+            self._ep_length[ended] = 0
+        if world_reset.any():
+            self._ep_return[world_reset] = 0.0
+            self._ep_length[world_reset] = 0
+        return self._scaled(obs_s), rewards_s.astype(np.float32), dones, infos
+
+    # ----------------------------------------------------------------- VecEnv plumbing
+    def close(self) -> None:
+        self.env.close()
+
+    def get_attr(self, attr_name: str, indices: VecEnvIndices = None) -> list[Any]:
+        """The batched env's attribute, once per slot."""
+        return [getattr(self.env, attr_name) for _ in self._get_indices(indices)]
+
+    def set_attr(self, attr_name: str, value: Any, indices: VecEnvIndices = None) -> None:
+        setattr(self.env, attr_name, value)
+
+    def env_method(
+        self, method_name: str, *method_args: Any, indices: VecEnvIndices = None, **method_kwargs: Any
+    ) -> list[Any]:
+        """Call the batched env's method once; the result is repeated for each slot."""
+        result = getattr(self.env, method_name)(*method_args, **method_kwargs)
+        return [result for _ in self._get_indices(indices)]
+
+    def env_is_wrapped(
+        self, wrapper_class: type[gymnasium.Wrapper], indices: VecEnvIndices = None
+    ) -> list[bool]:
+        """Always False: the slots are agents of a batched env, not gymnasium envs."""
+        return [False for _ in self._get_indices(indices)]
+
+    def get_images(self) -> Sequence[np.ndarray | None]:
+        return []
+
+    def _get_indices(self, indices: VecEnvIndices) -> Iterable[int]:
+        if indices is None:
+            return range(self.num_envs)
+        if isinstance(indices, int):
+            return [indices]
+        return indices

@@ -1,0 +1,76 @@
+"""BatchedVecEnv: SB3 slots over the batched env's agents; padding, terminal observations, PPO smoke."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from stable_baselines3 import PPO
+
+import vo_env
+from agents.batched_vec_env import BatchedVecEnv
+from agents.wrappers import observation_scale
+
+
+def test_worlds_of_fixed_sizes_holding_goals_have_no_padding():
+    batch = vo_env.batched_env("circle", 3, world_options=[{"n_agents": 2}, {"n_agents": 4}, {"n_agents": 3}],
+                               terminate_on_goal=False, max_steps=8)  # fmt: skip
+    venv = BatchedVecEnv(batch)
+    assert venv.num_envs == 9
+    assert venv.slot_world.tolist() == [0, 0, 1, 1, 1, 1, 2, 2, 2]
+    obs = venv.reset()
+    assert obs.shape == (9, 35) and (obs[:, 10] > 0).all()  # every slot a real agent (own radius)
+    for step in range(1, 9):
+        obs, rewards, dones, infos = venv.step(np.zeros((9, 2)))
+        assert dones.all() == (step == 8) and not any(i.get("padding") for i in infos)
+    # the step limit: every slot truncated, its last observation kept, the new episode shown
+    assert all(i["TimeLimit.truncated"] and i["episode"]["l"] == 8 for i in infos)
+    assert not np.array_equal(infos[0]["terminal_observation"], obs[0]) and (obs[:, 10] > 0).all()
+    assert venv.real_steps == 8 * 9 and venv.padding_steps == 0
+
+
+def test_an_agent_at_its_goal_ends_then_pads_until_its_world_ends():
+    batch = vo_env.batched_env("circle", 2, n_agents=4, noise_scale=0.0)
+    venv = BatchedVecEnv(batch)
+    venv.reset()
+    batch.world.x[1, 2, :2] = batch.goals[1, 2]  # slot 6 = world 1, agent 2, on its goal
+    batch.world.x[1, 0, :2] += [0.0, 2.0]  # agent 0 off that spot (a swap)
+    obs, rewards, dones, infos = venv.step(np.zeros((8, 2)))
+    assert dones.tolist() == [False] * 6 + [True, False]
+    assert infos[6]["is_success"] and not infos[6]["TimeLimit.truncated"]
+    assert infos[6]["terminal_observation"][10] > 0 and not obs[6].any()
+    obs, rewards, dones, infos = venv.step(np.full((8, 2), 0.5))
+    assert infos[6] == {"padding": True} and dones[6] and rewards[6] == 0.0 and not obs[6].any()
+    assert venv.real_steps == 8 + 7 and venv.padding_steps == 1
+
+
+def test_actions_are_scaled_to_accelerations():
+    batch = vo_env.batched_env("circle", 1, n_agents=2, noise_scale=0.0)
+    venv = BatchedVecEnv(batch, action_scale=batch.accel_limit)
+    assert venv.action_space.high.tolist() == [1.0, 1.0]
+    venv.reset()
+    venv.step(np.array([[1.0, 0.0], [0.0, -0.5]]))
+    np.testing.assert_allclose(batch.world.x[0, :, 2:], [[5.0 * batch.dt, 0.0], [0.0, -2.5 * batch.dt]])
+
+
+def test_bad_scales_are_named():
+    batch = vo_env.batched_env("circle", 1, n_agents=2)
+    with pytest.raises(ValueError, match="obs_scale"):
+        BatchedVecEnv(batch, obs_scale=np.ones(3))
+    with pytest.raises(ValueError, match="action_scale"):
+        BatchedVecEnv(batch, action_scale=0.0)
+
+
+def test_ppo_trains_on_the_batched_env_repeatably():
+    def train() -> np.ndarray:
+        batch = vo_env.batched_env(
+            "stress", 4, world_options=[{"n_agents": 2}, {"n_agents": 3}] * 2, difficulty=0.2
+        )
+        venv = BatchedVecEnv(batch, observation_scale(batch.n_neighbors), batch.accel_limit)
+        venv.seed(5)
+        model = PPO("MlpPolicy", venv, n_steps=32, batch_size=80, n_epochs=1, seed=0, device="cpu")
+        model.learn(total_timesteps=2 * 32 * venv.num_envs)
+        assert venv.real_steps + venv.padding_steps == model.num_timesteps
+        return model.policy.parameters_to_vector()
+
+    a, b = train(), train()
+    np.testing.assert_array_equal(a, b)

@@ -1,0 +1,333 @@
+"""B worlds of a scene family in one NumPy step: the batched environment for training.
+
+==================  ==================================================================
+Import              ``vo_env.batched_env("circle", num_worlds=256, n_agents=12)``
+Worlds x agents     B worlds x N agent slots (N: the most agents a world's scene can have)
+Actions             ``(B, N, 2)`` float accelerations in m/s^2, clipped to ``+-accel_limit``
+Observations        ``(B, N, 11 + 6 K)`` float32, the layout of :mod:`vo_env.env`; zero in
+                    absent slots
+Rewards             ``(B, N)`` float, zero for slots that did not act this step
+Auto-reset          per world, in the same step (``info["final_observation"]``)
+==================  ==================================================================
+
+Description
+    The same world as :class:`vo_env.env.VOParallelEnv`, B at a time: the physics is one
+    :class:`vo_env.simulator.BatchedWorld`, sensing one batched nearest-neighbour search,
+    measurements and observations :mod:`vo_env.observation`, collisions
+    :func:`vo_env.metrics.batched_contacts`, rewards :meth:`RewardSpec.step_rewards`, so the
+    PettingZoo env and this one share every line of the model. Every option of the PettingZoo
+    env applies (checked by it: each distinct set of scene options builds one template env),
+    except ``render_mode``, ``record`` and ``compact_infos``. ``max_neighbors`` defaults to
+    ``n_neighbors`` here (the batched env returns no neighbour lists, so measuring more
+    neighbours would only cost time).
+
+Worlds and seeds
+    One generator drives the batch, seeded by ``reset(seed)``. World ``j`` first plays the scene
+    the PettingZoo env would play at ``reset(seed + j)`` for a family with its own scene stream
+    (``stress``); the other seeded families draw every world's scene from the batch generator.
+    With B = 1 and the same options (``max_neighbors`` included) the batch is the PettingZoo env
+    bit for bit, step for step (tested). ``world_options`` gives each world scene options of its
+    own (``[{"n_agents": 4}, {"n_agents": 12}, ...]``), fixed for the world's later scenes too:
+    a stress world keeps its team size, so it never needs padding slots.
+
+Episode end, per agent slot (as in the PettingZoo env)
+    * goal reached (**termination**, with ``terminate_on_goal``), a collision with
+      ``on_collision="terminate"``/``"end"`` (**termination**), the step limit (**truncation**).
+    * A finished agent holds its position and stays an obstacle to the others; its slot does
+      not act until its world ends (``info["live"]`` False, reward 0, not terminated again).
+    * A world ends when none of its agents is live; it is reset in the same ``step`` call, its
+      last observations in ``info["final_observation"]`` and the new scene's first ones in the
+      returned observations.
+
+Info (arrays; ``step`` returns all of them, ``reset`` the first three)
+    ``present`` (B, N) slots that hold an agent; ``live`` (B, N) agents that act next step;
+    ``collision`` (B, N) agents in collision now; ``acted`` (B, N) slots whose reward and end
+    flags are real this step; ``goal_reached`` (B, N) at the goal while acting;
+    ``world_done`` (B,) worlds that ended (and were reset) in this step;
+    ``final_observation`` (B, N, D) the observations before those resets (a copy of the
+    returned observations in worlds that did not end); ``final_present`` (B, N) the slots of
+    the scenes that ended; ``episode_collided`` (B, N) agents that collided at least once in
+    the episode just ended (rows of ended worlds only).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import gymnasium
+import numpy as np
+from gymnasium.utils import seeding
+
+from vo_env import validation as check
+from vo_env.env import VOParallelEnv
+from vo_env.metrics import batched_contacts
+from vo_env.observation import build_observations, measure, observation_size
+from vo_env.scenarios import Scenario
+from vo_env.sensing import (
+    BRUTE_FORCE_MAX,
+    nearest_from_distances,
+    nearest_neighbors_batched,
+    observer_distances,
+)
+from vo_env.simulator import BatchedWorld
+
+#: Most worlds in one batch.
+MAX_WORLDS = 1 << 20
+#: PettingZoo env options that have no meaning for a batch of worlds.
+UNSUPPORTED_OPTIONS = ("render_mode", "record", "compact_infos")
+
+
+class BatchedEnv:
+    """B worlds of one scene family stepped together (see the module docstring).
+
+    Args:
+        scenario: a scene family name or a :class:`Scenario` (as for the PettingZoo env).
+        num_worlds: B.
+        world_options: optional B dicts of scene options, one per world (fixed for its scenes;
+            ``"scenario"`` among them picks that world's family).
+        max_neighbors: neighbour slots measured per agent (default ``n_neighbors``).
+        **env_options: every other option of :class:`vo_env.env.VOParallelEnv`.
+    """
+
+    render_mode = None
+
+    def __init__(
+        self,
+        scenario: str | Scenario = "paper4",
+        num_worlds: int = 64,
+        *,
+        world_options: Sequence[dict[str, Any]] | None = None,
+        max_neighbors: int | None = None,
+        **env_options: Any,
+    ) -> None:
+        self.num_worlds = b = check.integer("num_worlds", num_worlds, minimum=1, maximum=MAX_WORLDS)
+        for name in UNSUPPORTED_OPTIONS:
+            if env_options.get(name):
+                raise ValueError(f"{name} is not supported by the batched env (use vo_env.parallel_env)")
+        if world_options is None:
+            world_options = [{}] * b
+        if isinstance(world_options, dict) or len(world_options) != b:
+            raise ValueError(
+                f"world_options must be a list of {b} dicts (one per world), got {world_options!r}"
+            )
+        n_neighbors = env_options.get("n_neighbors", 4)
+        env_options["max_neighbors"] = n_neighbors if max_neighbors is None else max_neighbors
+        keys, self._templates = [], {}
+        for j, options in enumerate(world_options):
+            if not isinstance(options, dict):
+                raise ValueError(f"world_options[{j}] must be a dict of scene options, got {options!r}")
+            key = repr(sorted(options.items()))
+            if key not in self._templates:
+                self._templates[key] = VOParallelEnv(**{"scenario": scenario, **env_options, **options})
+            keys.append(key)
+        self._world_template = [self._templates[k] for k in keys]
+        first = self._world_template[0]
+        for tpl in self._templates.values():
+            if tpl.dt != first.dt:
+                raise ValueError(f"world_options give scenes of different dt ({tpl.dt} s and {first.dt} s)")
+        self.template = first
+        self.dt = first.dt
+        self.noise = first.noise
+        self.n_neighbors = first.n_neighbors
+        self.max_neighbors = first.max_neighbors
+        self.sensing_radius = first.sensing_radius
+        self.accel_limit = first.accel_limit
+        self.terminate_on_goal = first.terminate_on_goal
+        self.on_collision = first.on_collision
+        self.reward = first.scenario.reward
+        n = max(len(t.possible_agents) for t in self._templates.values())
+        m = max(t._state_slots[1] for t in self._templates.values())
+        self.max_agents, self.max_obstacles = n, m
+        self.world = BatchedWorld(b, n, m, first.dynamics, first.noise)
+        self._factors_t = first._factors_t
+        dim = observation_size(self.n_neighbors)
+        self.single_observation_space = gymnasium.spaces.Box(-np.inf, np.inf, (dim,), np.float32)
+        self.single_action_space = gymnasium.spaces.Box(-self.accel_limit, self.accel_limit, (2,), np.float32)
+        self.observation_space = gymnasium.spaces.Box(-np.inf, np.inf, (b, n, dim), np.float32)
+        self.action_space = gymnasium.spaces.Box(-self.accel_limit, self.accel_limit, (b, n, 2), np.float32)
+        self.goals = np.zeros((b, n, 2))
+        self.starts = np.zeros((b, n, 2))
+        self.agent_radii = np.zeros((b, n))
+        self._ref_velocity = np.zeros((b, n, 2))
+        self._ref_duration = np.ones(b)
+        self._goal_tolerance = np.zeros(b)
+        self._max_steps = np.zeros(b, dtype=np.int64)
+        self.n_agents = np.zeros(b, dtype=np.int64)
+        self.live = np.zeros((b, n), dtype=bool)
+        self._reached = np.zeros((b, n), dtype=bool)
+        self._collided_ever = np.zeros((b, n), dtype=bool)
+        self._goal_dist = np.zeros((b, n))
+        self.scenarios: list[Scenario | None] = [None] * b
+        self.np_random, _ = seeding.np_random(None)
+        self._started = False
+
+    def world_capacity(self) -> np.ndarray:
+        """(B,) agent slots each world's scenes can fill (its options' largest team)."""
+        return np.array([len(t.possible_agents) for t in self._world_template])
+
+    # ------------------------------------------------------------------ episodes
+    def reset(self, seed: int | None = None) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+        """Start every world over; world ``j``'s first scene is seeded by ``seed + j`` (see above)."""
+        if seed is not None:
+            seed = check.integer("seed", seed, minimum=0)
+        self.np_random, _ = seeding.np_random(seed)
+        for j in range(self.num_worlds):
+            self._load(j, None if seed is None else seed + j)
+        self._started = True
+        collided, distances = self._contacts()
+        obs = self._observe(distances)
+        return obs, {"present": self.world.present.copy(), "live": self.live.copy(), "collision": collided}
+
+    def _load(self, j: int, seed: int | None) -> None:
+        sc = self._world_template[j].scene_for_reset(seed, self.np_random)
+        if sc.reward != self.reward:
+            raise ValueError(
+                f"world {j}: scene {sc.name!r} has reward weights {sc.reward}, the batch {self.reward}"
+            )
+        if sc.dt != self.dt:
+            raise ValueError(f"world {j}: scene {sc.name!r} has dt {sc.dt} s, the batch {self.dt} s")
+        n = sc.n_agents
+        self.world.load(j, sc.starts, sc.radii, sc.obstacle_starts, sc.obstacle_velocities, sc.obstacle_radii)
+        self.scenarios[j] = sc
+        self.n_agents[j] = n
+        for array, value in ((self.goals, sc.goals), (self.starts, sc.starts),
+                             (self._ref_velocity, sc.reference_velocity())):  # fmt: skip
+            array[j] = 0.0
+            array[j, :n] = value
+        self.agent_radii[j] = self.world.radii[j, : self.max_agents]
+        self._ref_duration[j] = sc.reference_duration
+        self._goal_tolerance[j] = sc.goal_tolerance
+        self._max_steps[j] = sc.max_steps
+        self.live[j] = self.world.present[j]
+        self._reached[j] = False
+        self._collided_ever[j] = False
+        to_goal = self.world.x[j, :, :2] - self.goals[j]
+        self._goal_dist[j] = np.sqrt(np.add.reduce(to_goal * to_goal, axis=1))
+
+    def step(self, actions: np.ndarray):
+        """Advance every world one step; returns (obs, rewards, terminated, truncated, info)."""
+        if not self._started:
+            raise RuntimeError("call reset() before step()")
+        u = self._validate_actions(actions)
+        world = self.world
+        acted = self.live.copy()
+        world.step(u, self.np_random)
+        u_sq = np.einsum("bij,bij->bi", u, u)
+        to_goal = world.x[..., :2] - self.goals
+        goal_dist = np.sqrt(np.add.reduce(to_goal * to_goal, axis=-1))
+        collided, distances = self._contacts()
+        self._collided_ever |= collided & world.present
+        at_goal_live = (goal_dist <= self._goal_tolerance[:, None]) & acted
+        reached_now = at_goal_live & ~self._reached
+        self._reached |= at_goal_live
+        rewards = self.reward.step_rewards(
+            self._goal_dist - goal_dist, collided, u_sq, reached_now, at_goal_live
+        )
+        rewards = np.where(acted, rewards, 0.0)
+        self._goal_dist = goal_dist
+
+        done = at_goal_live if self.terminate_on_goal else np.zeros_like(acted)
+        if self.on_collision == "terminate":
+            done = done | (collided & acted)
+        elif self.on_collision == "end":
+            done = done | (acted & collided.any(axis=1, keepdims=True))
+        truncate = world.time_step >= self._max_steps
+        if done.any():
+            world.freeze(done)
+        terminated = done
+        truncated = acted & ~done & truncate[:, None]
+        self.live = acted & ~done & ~truncate[:, None]
+        world_done = ~self.live.any(axis=1)
+
+        obs = self._observe(distances)
+        info: dict[str, np.ndarray] = {
+            "acted": acted,
+            "collision": collided,
+            "goal_reached": at_goal_live,
+            "world_done": world_done,
+            "final_present": world.present.copy(),
+            "episode_collided": self._collided_ever.copy(),
+        }
+        ended = np.flatnonzero(world_done)
+        info["final_observation"] = obs.copy() if len(ended) else obs
+        for j in ended.tolist():
+            self._load(j, None)
+        if len(ended):
+            obs[ended] = self._observe(self._contacts(ended)[1], ended)
+        info["present"] = world.present.copy()
+        info["live"] = self.live.copy()
+        return obs, rewards, terminated, truncated, info
+
+    def _validate_actions(self, actions: Any) -> np.ndarray:
+        """(B, N, 2) clipped inputs, zero in slots that do not act."""
+        shape = (self.num_worlds, self.max_agents, 2)
+        a = np.asarray(actions)
+        if a.dtype.kind not in "fiu":
+            raise ValueError(f"actions must be real numbers of shape {shape}, got dtype {a.dtype}")
+        if a.shape != shape:
+            raise ValueError(f"actions must have shape {shape} (worlds, agent slots, 2), got {a.shape}")
+        bad = self.live & ~np.isfinite(a).all(axis=-1)
+        if bad.any():
+            j, i = np.argwhere(bad)[0]
+            raise ValueError(f"action for world {j} agent_{i} is not finite: {a[j, i].tolist()}")
+        return np.where(self.live[..., None], a.astype(float).clip(-self.accel_limit, self.accel_limit), 0.0)
+
+    # ------------------------------------------------------------------ sensing
+    def _entities(self, sel: slice | np.ndarray) -> np.ndarray:
+        """(B', N + M, 4) true [p, v] of every entity slot of the selected worlds, agents first."""
+        w = self.world
+        obstacles = np.concatenate([w.obstacle_pos[sel], w.obstacle_vel[sel]], axis=-1)
+        return np.concatenate([w.x[sel], obstacles], axis=1)
+
+    def _contacts(self, worlds: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray | None]:
+        """(collided (B', N), distances) of the given worlds (default all).
+
+        ``distances``: the (B', N, N + M) observer distances, computed once for the contacts and
+        reused by the neighbour search (None beyond the brute-force size).
+        """
+        w = self.world
+        sel = slice(None) if worlds is None else worlds
+        positions = self._entities(sel)[..., :2]
+        present = w.entity_present[sel]
+        n = self.max_agents
+        if positions.shape[1] > BRUTE_FORCE_MAX:
+            return batched_contacts(positions, w.radii[sel], present, n)[0], None
+        d = observer_distances(positions, n, present)
+        return batched_contacts(positions, w.radii[sel], present, n, distances=d)[0], d
+
+    def _observe(self, distances: np.ndarray | None, worlds: np.ndarray | None = None) -> np.ndarray:
+        """(B', N, D) observations of the given worlds (noise drawn for those only)."""
+        w = self.world
+        sel = slice(None) if worlds is None else worlds
+        entities = self._entities(sel)
+        present = w.entity_present[sel]
+        k, radius = self.max_neighbors, self.sensing_radius
+        if distances is None:
+            idx, _ = nearest_neighbors_batched(entities[..., :2], self.max_agents, k, radius, present)
+        else:
+            idx, _ = nearest_from_distances(distances, k, radius)
+        meas = measure(self.np_random, self.noise, self._factors_t, w.x[sel], entities, w.radii[sel], idx)
+        obs = build_observations(meas, self.goals[sel], self._reference_now(sel), self.agent_radii[sel],
+                                 self.n_neighbors)  # fmt: skip
+        obs[~w.present[sel]] = 0.0
+        return obs
+
+    def _reference_now(self, sel: slice | np.ndarray) -> np.ndarray:
+        """(B', N, 4) each world's reference state at its current step (as ``Scenario.reference_states``)."""
+        t = self.world.time_step[sel] * self.dt
+        duration = self._ref_duration[sel]
+        frac = np.clip(t / duration, 0.0, 1.0)
+        starts = self.starts[sel]
+        pos = starts + (self.goals[sel] - starts) * frac[:, None, None]
+        vel = np.where((t < duration)[:, None, None], self._ref_velocity[sel], 0.0)
+        return np.concatenate([pos, vel], axis=-1)
+
+    def close(self) -> None:
+        for tpl in self._templates.values():
+            tpl.close()
+
+
+def batched_env(scenario: str | Scenario = "paper4", num_worlds: int = 64, **options: Any) -> BatchedEnv:
+    """B worlds of ``scenario`` stepped together (:class:`BatchedEnv`); options as for the env."""
+    return BatchedEnv(scenario, num_worlds, **options)
