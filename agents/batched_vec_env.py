@@ -23,17 +23,18 @@ in [-1, 1] with ``action_scale = accel_limit``), as the ``ScaleObservations`` an
 from __future__ import annotations
 
 import time
-from collections.abc import Iterable, Sequence
+from collections.abc import Sequence
 from typing import Any
 
 import gymnasium
 import numpy as np
-from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices, VecEnvObs, VecEnvStepReturn
+from stable_baselines3.common.vec_env.base_vec_env import VecEnvIndices, VecEnvObs, VecEnvStepReturn
 
+from agents.vec_env import AgentSlotVecEnv
 from vo_env.batched import BatchedEnv
 
 
-class BatchedVecEnv(VecEnv):
+class BatchedVecEnv(AgentSlotVecEnv):
     """SB3 vector slots over the agents of a batched env (see the module docstring).
 
     Args:
@@ -64,7 +65,6 @@ class BatchedVecEnv(VecEnv):
         self._seed: int | None = None
         self._ep_return = np.zeros(n_slots)
         self._ep_length = np.zeros(n_slots, dtype=np.int64)
-        self._actions: np.ndarray | None = None
         self._t0 = time.perf_counter()
         self.real_steps = 0
         self.padding_steps = 0
@@ -92,13 +92,8 @@ class BatchedVecEnv(VecEnv):
         return self._scaled(self._slots(obs))
 
     # ----------------------------------------------------------------- stepping
-    def step_async(self, actions: np.ndarray) -> None:
-        self._actions = np.asarray(actions)
-
     def step_wait(self) -> VecEnvStepReturn:
-        if self._actions is None:
-            raise RuntimeError("step_wait() called without step_async()")
-        actions, self._actions = self._actions, None
+        actions = self._take_actions()
         env = self.env
         full = np.zeros((env.num_worlds, env.max_agents, 2))
         full[self.slot_world, self.slot_agent] = actions.reshape(self.num_envs, 2) * self.action_scale
@@ -124,11 +119,10 @@ class BatchedVecEnv(VecEnv):
             final = self._slots(info["final_observation"])
             truncated_s = self._slots(truncated)
             success = self._slots(info["goal_reached"])
-            t = round(time.perf_counter() - self._t0, 6)
             for s in np.flatnonzero(ended).tolist():
                 infos[s]["terminal_observation"] = self._scaled(final[s]).astype(np.float32)
                 infos[s]["TimeLimit.truncated"] = bool(truncated_s[s])
-                infos[s]["episode"] = {"r": float(self._ep_return[s]), "l": int(self._ep_length[s]), "t": t}
+                infos[s]["episode"] = self._episode_info(s)
                 infos[s]["is_success"] = bool(success[s])
             self._ep_return[ended] = 0.0
             self._ep_length[ended] = 0
@@ -155,18 +149,5 @@ class BatchedVecEnv(VecEnv):
         result = getattr(self.env, method_name)(*method_args, **method_kwargs)
         return [result for _ in self._get_indices(indices)]
 
-    def env_is_wrapped(
-        self, wrapper_class: type[gymnasium.Wrapper], indices: VecEnvIndices = None
-    ) -> list[bool]:
-        """Always False: the slots are agents of a batched env, not gymnasium envs."""
-        return [False for _ in self._get_indices(indices)]
-
     def get_images(self) -> Sequence[np.ndarray | None]:
         return []
-
-    def _get_indices(self, indices: VecEnvIndices) -> Iterable[int]:
-        if indices is None:
-            return range(self.num_envs)
-        if isinstance(indices, int):
-            return [indices]
-        return indices

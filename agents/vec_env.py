@@ -41,7 +41,47 @@ from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices,
 DEFAULT_INFO_KEYS: tuple[str, ...] = ("collision", "goal_reached", "shield")
 
 
-class MultiAgentVecEnv(VecEnv):
+class AgentSlotVecEnv(VecEnv):
+    """The plumbing every VecEnv of agent slots shares (actions handed over, index lists, episode info).
+
+    Subclasses keep ``_ep_return`` and ``_ep_length`` per slot and ``_t0`` (start time).
+    """
+
+    _actions: np.ndarray | None = None
+    _ep_return: np.ndarray
+    _ep_length: np.ndarray
+    _t0: float
+
+    def step_async(self, actions: np.ndarray) -> None:
+        self._actions = np.asarray(actions)
+
+    def _take_actions(self) -> np.ndarray:
+        """The actions of the pending ``step_async`` call (RuntimeError if there is none)."""
+        if self._actions is None:
+            raise RuntimeError("step_wait() called without step_async()")
+        actions, self._actions = self._actions, None
+        return actions
+
+    def _episode_info(self, slot: int) -> dict[str, float | int]:
+        """SB3's ``info["episode"]`` of the slot's episode so far: return, length, wall time."""
+        return {"r": float(self._ep_return[slot]), "l": int(self._ep_length[slot]),
+                "t": round(time.perf_counter() - self._t0, 6)}  # fmt: skip
+
+    def env_is_wrapped(
+        self, wrapper_class: type[gymnasium.Wrapper], indices: VecEnvIndices = None
+    ) -> list[bool]:
+        """Always False: the slots are agents, not gymnasium envs."""
+        return [False for _ in self._get_indices(indices)]
+
+    def _get_indices(self, indices: VecEnvIndices) -> Iterable[int]:
+        if indices is None:
+            return range(self.num_envs)
+        if isinstance(indices, int):
+            return [indices]
+        return indices
+
+
+class MultiAgentVecEnv(AgentSlotVecEnv):
     """Flatten the agents of one or more parallel envs into SB3 vector slots.
 
     Args:
@@ -80,7 +120,6 @@ class MultiAgentVecEnv(VecEnv):
         self._obs_dtype = obs_space.dtype
         self._ep_return = np.zeros(n_slots)
         self._ep_length = np.zeros(n_slots, dtype=np.int64)
-        self._actions: np.ndarray | None = None
         self._t0 = time.perf_counter()
         super().__init__(n_slots, obs_space, act_space)
         self._env_seeds: list[int | None] = [None] * len(self.envs)
@@ -118,13 +157,8 @@ class MultiAgentVecEnv(VecEnv):
             self.reset_infos[base + k] = {}
 
     # ----------------------------------------------------------------- stepping
-    def step_async(self, actions: np.ndarray) -> None:
-        self._actions = np.asarray(actions)
-
     def step_wait(self) -> VecEnvStepReturn:
-        if self._actions is None:
-            raise RuntimeError("step_wait() called without step_async()")
-        actions, self._actions = self._actions, None
+        actions = self._take_actions()
         obs = np.zeros((self.num_envs, *self._obs_shape), dtype=self._obs_dtype)
         rewards = np.zeros(self.num_envs, dtype=np.float32)
         dones = np.ones(self.num_envs, dtype=bool)  # padding slots stay done
@@ -142,8 +176,7 @@ class MultiAgentVecEnv(VecEnv):
                 if te[a] or tr[a]:
                     info["terminal_observation"] = np.asarray(o[a], dtype=self._obs_dtype)
                     info["TimeLimit.truncated"] = bool(tr[a] and not te[a])
-                    info["episode"] = {"r": float(self._ep_return[s]), "l": int(self._ep_length[s]),
-                                       "t": round(time.perf_counter() - self._t0, 6)}  # fmt: skip
+                    info["episode"] = self._episode_info(s)
                     info["is_success"] = bool(inf.get(a, {}).get("goal_reached", False))
                 else:
                     obs[s] = o[a]
@@ -181,18 +214,5 @@ class MultiAgentVecEnv(VecEnv):
             out.append(results[j])
         return out
 
-    def env_is_wrapped(
-        self, wrapper_class: type[gymnasium.Wrapper], indices: VecEnvIndices = None
-    ) -> list[bool]:
-        """Always False: the slots are agents of PettingZoo envs, not gymnasium envs."""
-        return [False for _ in self._get_indices(indices)]
-
     def get_images(self) -> Sequence[np.ndarray | None]:
         return [self.envs[j].render() for j in range(len(self.envs))]
-
-    def _get_indices(self, indices: VecEnvIndices) -> Iterable[int]:
-        if indices is None:
-            return range(self.num_envs)
-        if isinstance(indices, int):
-            return [indices]
-        return indices

@@ -199,6 +199,27 @@ def test_training_on_batched_worlds_deals_scenes_and_records_real_steps(tmp_path
         train.Args(batched_worlds=2, shield=True, out="unused")
 
 
+def test_a_stress_curriculum_moves_the_worlds_through_its_difficulties(tmp_path, capsys):
+    train = load_train_script()
+    args = train.Args(scenes=("stress:3", "stress:5"), batched_worlds=2, difficulty=(0.0, 1.0), n_steps=8,
+                      batch_size=16, n_epochs=1, total_timesteps=64, eval_every=0, eval_episodes=0,
+                      checkpoint_every=0, progress=False, out=str(tmp_path / "curriculum"))  # fmt: skip
+    venv = train.make_vec_env(args)
+    assert venv.num_envs == 8
+    assert {t.scenario.name.split("-")[-1] for t in venv.env._world_template} == {"s0"}  # no statics at 0
+    assert venv.env.max_obstacles > 0  # the slots fit the hardest stage's movers and statics
+    train.train(args)
+    assert "[curriculum]         32 agent-steps: difficulty 1" in capsys.readouterr().out  # half way
+    bad_args = [
+        ({"difficulty": (0.5,)}, "needs --batched-worlds"),
+        ({"difficulty": (0.5,), "batched_worlds": 2}, "needs stress scenes"),
+        ({"difficulty": (1.5,), "batched_worlds": 2, "scenario": "stress"}, "--difficulty"),
+    ]
+    for bad, message in bad_args:
+        with pytest.raises(ValueError, match=message):
+            train.Args(out="unused", **bad)
+
+
 def test_train_script_end_to_end_then_evaluate(tmp_path):
     out = tmp_path / "run"
     cmd = [sys.executable, str(ROOT / "scripts" / "train.py"), "--total-timesteps", "256", "--n-envs", "1",

@@ -221,3 +221,10 @@ def test_plot_lines(tmp_path):
     c0, c1 = (rgb255(c) for c in agent_colors(2))  # the default cycle is tab10 too
     assert count_colour(img, c0) > 20 and count_colour(img, c1) > 20
     assert_real_image(plotting.plot_lines(x, {"a": (x * 1.0, None)}, tmp_path / "p.png", "x", "y", hline=3.0))
+
+
+def test_plot_tradeoff_draws_one_marker_per_policy(tmp_path):
+    points = {"vo-mpc": (0.10, 0.79, 3.1), "goal+shield": (0.03, 0.76, 0.25), "orca": (0.9, 0.95, None)}
+    img = assert_real_image(plotting.plot_tradeoff(points, tmp_path / "t.png", title="t"))
+    colours = [rgb255(c) for c in agent_colors(3)]  # one cycle colour per policy
+    assert all(count_colour(img, c) > 20 for c in colours)

@@ -223,6 +223,8 @@ def test_stress_command_writes_tables_and_replayable_failures(tmp_path, capsys):
     assert by_policy["goal"]["scenes"] == 3 and by_policy["goal+shield"]["scenes"] == 3
     report = (out / "report.md").read_text()
     assert "| `goal` | 3 |" in report and "| `goal+shield` | 3 |" in report
+    assert "![collision rate against goal rate, noise 1](tradeoff_noise1.png)" in report
+    assert (out / "tradeoff_noise1.png").read_bytes().startswith(b"\x89PNG")
     failing = by_policy["goal"]["failing_seeds"]
     assert failing, "the goal tracker collides on these scenes"
     seed = failing[0]

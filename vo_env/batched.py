@@ -105,27 +105,13 @@ class BatchedEnv:
         for name in UNSUPPORTED_OPTIONS:
             if env_options.get(name):
                 raise ValueError(f"{name} is not supported by the batched env (use vo_env.parallel_env)")
-        if world_options is None:
-            world_options = [{}] * b
-        if isinstance(world_options, dict) or len(world_options) != b:
-            raise ValueError(
-                f"world_options must be a list of {b} dicts (one per world), got {world_options!r}"
-            )
         n_neighbors = env_options.get("n_neighbors", 4)
         env_options["max_neighbors"] = n_neighbors if max_neighbors is None else max_neighbors
-        keys, self._templates = [], {}
-        for j, options in enumerate(world_options):
-            if not isinstance(options, dict):
-                raise ValueError(f"world_options[{j}] must be a dict of scene options, got {options!r}")
-            key = repr(sorted(options.items()))
-            if key not in self._templates:
-                self._templates[key] = VOParallelEnv(**{"scenario": scenario, **env_options, **options})
-            keys.append(key)
-        self._world_template = [self._templates[k] for k in keys]
+        self._scenario, self._env_options = scenario, env_options
+        self._templates: dict[str, VOParallelEnv] = {}
+        self._world_template = self._templates_for(world_options)
+        self._capacity = np.array([len(t.possible_agents) for t in self._world_template])
         first = self._world_template[0]
-        for tpl in self._templates.values():
-            if tpl.dt != first.dt:
-                raise ValueError(f"world_options give scenes of different dt ({tpl.dt} s and {first.dt} s)")
         self.template = first
         self.dt = first.dt
         self.noise = first.noise
@@ -162,9 +148,49 @@ class BatchedEnv:
         self.np_random, _ = seeding.np_random(None)
         self._started = False
 
+    def _templates_for(self, world_options: Sequence[dict[str, Any]] | None) -> list[VOParallelEnv]:
+        """One template env per world (shared by worlds with equal options), all of one dt."""
+        b = self.num_worlds
+        if world_options is None:
+            world_options = [{}] * b
+        if isinstance(world_options, dict) or len(world_options) != b:
+            raise ValueError(
+                f"world_options must be a list of {b} dicts (one per world), got {world_options!r}"
+            )
+        out = []
+        for j, options in enumerate(world_options):
+            if not isinstance(options, dict):
+                raise ValueError(f"world_options[{j}] must be a dict of scene options, got {options!r}")
+            key = repr(sorted(options.items()))
+            if key not in self._templates:
+                self._templates[key] = VOParallelEnv(
+                    **{"scenario": self._scenario, **self._env_options, **options}
+                )
+            out.append(self._templates[key])
+        dts = sorted({t.dt for t in out})
+        if len(dts) > 1:
+            raise ValueError(f"world_options give scenes of different dt ({dts} s)")
+        return out
+
+    def set_world_options(self, world_options: Sequence[dict[str, Any]]) -> None:
+        """New scene options per world, used from each world's next scene on (for a curriculum).
+
+        A world's new options must fit its agent and obstacle slots (:meth:`world_capacity`,
+        ``max_obstacles``) and keep the batch's dt and reward weights.
+        """
+        templates = self._templates_for(world_options)
+        for j, tpl in enumerate(templates):
+            agents, obstacles = len(tpl.possible_agents), tpl._state_slots[1]
+            if agents > self._capacity[j] or obstacles > self.max_obstacles:
+                raise ValueError(f"world_options[{j}] needs {agents} agent and {obstacles} obstacle slots; "
+                                 f"world {j} has {self._capacity[j]} and {self.max_obstacles}")  # fmt: skip
+            if tpl.dt != self.dt or tpl.scenario.reward != self.reward:
+                raise ValueError(f"world_options[{j}] changes the dt or the reward weights of the batch")
+        self._world_template = templates
+
     def world_capacity(self) -> np.ndarray:
-        """(B,) agent slots each world's scenes can fill (its options' largest team)."""
-        return np.array([len(t.possible_agents) for t in self._world_template])
+        """(B,) agent slots of each world (the largest team its first options can have)."""
+        return self._capacity.copy()
 
     # ------------------------------------------------------------------ episodes
     def reset(self, seed: int | None = None) -> tuple[np.ndarray, dict[str, np.ndarray]]:
@@ -288,7 +314,7 @@ class BatchedEnv:
         """
         w = self.world
         sel = slice(None) if worlds is None else worlds
-        positions = self._entities(sel)[..., :2]
+        positions = np.concatenate([w.x[sel, :, :2], w.obstacle_pos[sel]], axis=1)
         present = w.entity_present[sel]
         n = self.max_agents
         if positions.shape[1] > BRUTE_FORCE_MAX:

@@ -127,19 +127,21 @@ def batched_contacts(
         return collided, nearest
     if distances is None:
         distances = observer_distances(positions, n_agents, present)
-    r_agent = radii[:, :n_agents, None]
-    r_other = radii[:, None, :]
-    later = _later_slot(n_agents, n_entities)  # (i, j): j > i, so i's radius goes first
-    clear = distances - np.where(later, r_agent, r_other) - np.where(later, r_other, r_agent)
+    # (d - r_i) - r_j with i the lower slot: direct for j > i (every obstacle), and in the agent
+    # block the mirror image of the j > i entry (distances are symmetric bit for bit)
+    clear = distances - radii[:, :n_agents, None]
+    clear -= radii[:, None, :]
+    block = clear[:, :, :n_agents]
+    np.copyto(block, block.swapaxes(1, 2).copy(), where=_lower_triangle(n_agents))
     agents_present = present[:, :n_agents]
     collided = (clear < 0.0).any(axis=-1) & agents_present
     return collided, np.where(agents_present, np.minimum(clear.min(axis=-1), margin), margin)
 
 
 @lru_cache(maxsize=16)
-def _later_slot(n: int, e: int) -> np.ndarray:
-    """(n, e) read-only bool mask of the slot pairs (i, j) with j > i."""
-    mask = np.arange(e)[None, :] > np.arange(n)[:, None]
+def _lower_triangle(n: int) -> np.ndarray:
+    """(n, n) read-only bool mask of the pairs (i, j) with j < i."""
+    mask = np.tril(np.ones((n, n), dtype=bool), k=-1)
     mask.flags.writeable = False
     return mask
 

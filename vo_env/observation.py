@@ -87,14 +87,18 @@ def build_observations(
     b, n = own.shape[:2]
     k = n_neighbors
     obs = np.empty((b, n, observation_size(k)), dtype=np.float32)
+    # differences are taken in float64 and rounded once into the float32 output (``out=``)
+    pos = own[..., :2]
     obs[..., 0:4] = own
-    obs[..., 4:6] = goals - own[..., :2]
-    obs[..., 6:8] = reference_now[..., :2] - own[..., :2]
+    np.subtract(goals, pos, out=obs[..., 4:6], casting="same_kind")
+    np.subtract(reference_now[..., :2], pos, out=obs[..., 6:8], casting="same_kind")
     obs[..., 8:10] = reference_now[..., 2:]
     obs[..., 10] = agent_radii
     if k:
         nb = obs[..., SELF_FEATURES:].reshape(b, n, k, NEIGHBOR_FEATURES)  # a view into obs
-        nb[..., 0:4] = np.where(meas.valid[..., :k, None], meas.states[..., :k, :] - own[..., None, :], 0.0)
+        relative = meas.states[..., :k, :] - own[..., None, :]
+        relative[~meas.valid[..., :k]] = 0.0
+        nb[..., 0:4] = relative
         nb[..., 4] = meas.radii[..., :k]
         nb[..., 5] = meas.valid[..., :k]
     return obs

@@ -54,6 +54,7 @@ class BatchedWorld:
         self.obstacle_pos = np.zeros((b, m, 2))
         self.obstacle_vel = np.zeros((b, m, 2))
         self.obstacle_present = np.zeros((b, m), dtype=bool)
+        self._entity_present = np.zeros((b, n + m), dtype=bool)
         self.radii = np.zeros((b, n + m))
         self.time_step = np.zeros(b, dtype=np.int64)
         self._starts = np.zeros((b, n, 2))
@@ -91,6 +92,7 @@ class BatchedWorld:
         self.present[world, :n] = True
         self.obstacle_present[world] = False
         self.obstacle_present[world, :m] = True
+        self._entity_present[world] = np.concatenate([self.present[world], self.obstacle_present[world]])
         self.restart(world)
 
     def restart(self, world: int) -> None:
@@ -137,8 +139,8 @@ class BatchedWorld:
 
     @property
     def entity_present(self) -> np.ndarray:
-        """(B, N + M) bool, which entity slots hold an agent or obstacle of the scene."""
-        return np.concatenate([self.present, self.obstacle_present], axis=1)
+        """(B, N + M) bool, which entity slots hold an agent or obstacle of the scene (read only)."""
+        return self._entity_present
 
 
 class World:

@@ -11,6 +11,7 @@ writes one file to ``path`` (parent folders are created) and returns the path as
 * :func:`animate` - a GIF of the episode.
 * :func:`plot_closest_approach` - the scene at the moment of closest approach.
 * :func:`plot_lines` - a generic line / error-bar plot for result figures.
+* :func:`plot_tradeoff` - one point per policy: collision rate against goal rate, cost as size.
 
 Figures are :class:`matplotlib.figure.Figure` objects on an Agg canvas, never registered with
 pyplot, so nothing stays open and no display is used. Colours come from
@@ -498,6 +499,37 @@ def plot_lines(
     if handles:
         ax.legend(handles=handles, fontsize=8)
     ax.grid(alpha=0.3, which="both" if logy else "major")
+    if title:
+        ax.set_title(title)
+    return _save(fig, path)
+
+
+def plot_tradeoff(
+    points: Mapping[str, tuple[float, float, float | None]],
+    path: PathLike,
+    xlabel: str = "episodes with a collision",
+    ylabel: str = "episodes with every agent home",
+    title: str | None = None,
+) -> Path:
+    """One labelled point per policy: ``label -> (x, y, cost)``, rates in [0, 1].
+
+    The marker's area grows with ``cost`` (ms per agent-step; None: the smallest marker), so the
+    cheap-and-safe corner (left, top, small) reads at a glance.
+    """
+    fig, ax = _figure((6.5, 5.0))
+    costs = [c for _, _, c in points.values() if c is not None]
+    top = max(costs) if costs else 1.0
+    for (label, (x, y, cost)), colour in zip(points.items(), agent_colors(len(points)), strict=True):
+        area = 30.0 + 400.0 * (cost / top if cost is not None and top > 0 else 0.0)
+        rgb = tuple(colour[:3])
+        ax.scatter([x], [y], s=area, facecolors=[(*rgb, 0.45)], edgecolors=[rgb], linewidths=2.0)
+        text = label if cost is None else f"{label} ({cost:.2g} ms)"
+        ax.annotate(text, (x, y), xytext=(5, 5), textcoords="offset points", fontsize=7)
+    ax.set_xlim(-0.03, 1.03)
+    ax.set_ylim(-0.03, 1.03)
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    ax.grid(alpha=0.3)
     if title:
         ax.set_title(title)
     return _save(fig, path)

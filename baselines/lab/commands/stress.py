@@ -9,7 +9,9 @@ complete (``<out>/cells``), so an interrupted run resumes; the report is rebuilt
     vo-env stress --truncation 3 --noise 4                                        # bounded noise
     vo-env stress --quick                                                         # a smoke run
 
-Writes ``<out>/report.md`` (one table per noise level), ``<out>/summary.json`` and, for every
+Writes ``<out>/report.md`` (one table and one figure, ``tradeoff_noise<S>.png``: collision rate
+against goal rate, one point per policy, cost as marker size, per noise level),
+``<out>/summary.json`` and, for every
 episode with a collision (up to ``--failures`` per cell), ``<out>/failures/<name>.yaml`` (the
 scene as a scenario file: it replays the episode exactly), ``<name>.png`` (the moment of
 closest approach) and a line in ``<out>/failures/README.md`` with the replay command.
@@ -196,6 +198,22 @@ def report_table(summaries: list[tuple[Cell, dict]]) -> list[str]:
     return lines
 
 
+def tradeoff_figures(summaries: list[tuple[Cell, dict]], out: Path) -> list[str]:
+    """``out/tradeoff_noise<S>.png`` per noise level (one point per policy); markdown lines."""
+    lines: list[str] = []
+    for noise in sorted({c.spec.env_options["noise_scale"] for c, _ in summaries}):
+        points = {}
+        for cell, s in summaries:
+            if cell.spec.env_options["noise_scale"] == noise and s["scenes"]:
+                name = cell.spec.policy + (f" {cell.spec.policy_options}" if cell.spec.policy_options else "")
+                points[name] = (1.0 - s["collision_free"], s["goal_rate"], s["ms_per_agent_step"])
+        if points:
+            name = f"tradeoff_noise{noise:g}.png"
+            plotting.plot_tradeoff(points, out / name, title=f"stress scenes, noise {noise:g} x W")
+            lines += [f"![collision rate against goal rate, noise {noise:g}]({name})", ""]
+    return lines
+
+
 # ------------------------------------------------------------------------------ failures
 def write_failures(cell: Cell, rows: list[dict], out: Path, limit: int) -> list[str]:
     """Scene file, closest-approach picture and replay command of each failing episode.
@@ -268,6 +286,7 @@ def main(argv: list[str] | None = None) -> int:
         "Collision-free: no contact in the episode; agents collision-free: share of agents never in "
         "contact; all goals: every agent home; extra time to goal: last arrival minus the reference's.", "",
         *report_table(summaries),
+        *tradeoff_figures(summaries, args.out),
         f"Failing episodes: [failures/README.md](failures/README.md) ({len(failure_lines)} written).", "",
     ]  # fmt: skip
     atomic_write_text(args.out / "report.md", "\n".join(lines))

@@ -18,6 +18,8 @@ How it works, in one file (CleanRL style):
 * ``--batched-worlds B`` replaces both with one ``vo_env.batched_env`` of B worlds behind
   ``agents.batched_vec_env.BatchedVecEnv`` (the same world and observations, stepped in one
   NumPy call; slots that do not act are padding and are counted apart, ``real_agent_steps``);
+* ``--difficulty 0 0.25 0.5 1`` (with ``--batched-worlds`` and stress scenes) is a curriculum:
+  the worlds draw their scenes at each difficulty for an equal share of the budget;
 * every ``--eval-every`` agent-steps the current model is saved and evaluated with
   ``baselines.lab.evaluation.evaluate`` (the same code as ``vo-env evaluate``) on seeds
   ``eval_seed ..`` which training never uses (training envs are seeded from 10^9 on);
@@ -93,6 +95,11 @@ class Args:
                                   "envs and all evaluated; overrides --scenario and --n-agents")  # fmt: skip
     noise_scale: float = opt(1.0, "process/measurement noise scale s (s * W)")
     n_envs: int = opt(4, "parallel training envs; SB3 sees n_envs * n_agents vector slots")
+    difficulty: tuple[float, ...] = opt(
+        (),
+        "with --batched-worlds and stress scenes: a curriculum, difficulty stages in [0, 1], each for an "
+        "equal share of --total-timesteps (e.g. 0 0.25 0.5 1); evaluation uses the family's default (1)",
+    )
     batched_worlds: int = opt(0, "train on one batched env (vo_env.batched) of this many worlds instead of "
                               "--n-envs ParallelEnvs; world j plays scene j %% len(scenes); not with "
                               "--shield (0: ParallelEnvs)")  # fmt: skip
@@ -163,6 +170,13 @@ class Args:
         if self.batched_worlds and self.batched_worlds < len(self.scenes):
             raise ValueError(f"--batched-worlds ({self.batched_worlds}) must be >= the number of --scenes "
                              f"({len(self.scenes)})")  # fmt: skip
+        self.difficulty = tuple(float(d) for d in self.difficulty)
+        for d in self.difficulty:
+            check.number("--difficulty", d, minimum=0.0, maximum=1.0)
+        if self.difficulty and not self.batched_worlds:
+            raise ValueError("--difficulty (a curriculum) needs --batched-worlds")
+        if self.difficulty and any(name != "stress" for name, _ in scene_list(self)):
+            raise ValueError("--difficulty needs stress scenes (--scenario stress or --scenes stress:N ...)")
         if self.scenes and self.n_envs < len(self.scenes) and not self.batched_worlds:
             raise ValueError(f"--n-envs ({self.n_envs}) must be >= the number of --scenes "
                              f"({len(self.scenes)})")  # fmt: skip
@@ -308,14 +322,51 @@ def make_vec_env(args: Args, env_wrapper: EnvWrapper | None = None) -> MultiAgen
         options = env_options(args, training=True)
         del options["scenario"]
         options.pop("n_agents", None)
-        world_options = []
-        for j in range(args.batched_worlds):
-            name, count = scenes[j % len(scenes)]
-            world_options.append({"scenario": name, **({"n_agents": count} if count else {})})
-        batch = vo_env.batched_env(scenes[0][0], args.batched_worlds, world_options=world_options, **options)
+        # the slots are sized by the hardest stage; training starts at the first
+        hardest = max(args.difficulty) if args.difficulty else None
+        worlds = world_options(args, hardest)
+        batch = vo_env.batched_env(scenes[0][0], args.batched_worlds, world_options=worlds, **options)
+        if args.difficulty:
+            batch.set_world_options(world_options(args, args.difficulty[0]))
         return BatchedVecEnv(batch, obs_scale(args, batch.n_neighbors), batch.accel_limit)
     fns = [make_env_fn(args, env_wrapper, scenes[j % len(scenes)]) for j in range(args.n_envs)]
     return MultiAgentVecEnv(fns)
+
+
+def world_options(args: Args, difficulty: float | None = None) -> list[dict[str, Any]]:
+    """Scene options of each of the ``batched_worlds`` worlds: scene ``j % len(scenes)``."""
+    scenes = scene_list(args)
+    out = []
+    for j in range(args.batched_worlds):
+        name, count = scenes[j % len(scenes)]
+        options: dict[str, Any] = {"scenario": name}
+        if count:
+            options["n_agents"] = count
+        if difficulty is not None:
+            options["difficulty"] = difficulty
+        out.append(options)
+    return out
+
+
+class Curriculum(BaseCallback):
+    """Move the batched worlds through ``--difficulty`` stages, an equal share of the budget each."""
+
+    def __init__(self, args: Args) -> None:
+        super().__init__()
+        self.args, self.stage = args, 0
+
+    def _on_step(self) -> bool:
+        stages = self.args.difficulty
+        stage = min(self.num_timesteps * len(stages) // self.args.total_timesteps, len(stages) - 1)
+        if stage != self.stage:
+            self.stage = stage
+            self.training_env.env.set_world_options(world_options(self.args, stages[stage]))
+            print(
+                f"[curriculum] {self.num_timesteps:>10,d} agent-steps: difficulty {stages[stage]:g}",
+                flush=True,
+            )
+        self.logger.record("curriculum/difficulty", stages[self.stage])
+        return True
 
 
 def make_model(args: Args, venv: MultiAgentVecEnv | BatchedVecEnv) -> BaseAlgorithm:
@@ -453,7 +504,7 @@ def train(args: Args, env_wrapper: EnvWrapper | None = None) -> dict[str, Any]:
                                           *(["stdout"] if args.verbose else [])]))  # fmt: skip
     slots = venv.num_envs
     evaluator = PeriodicEval(args, out, args.eval_every)
-    callbacks: list[BaseCallback] = [evaluator]
+    callbacks: list[BaseCallback] = [evaluator, *([Curriculum(args)] if args.difficulty else [])]
     if args.checkpoint_every:
         callbacks.append(CheckpointCallback(max(args.checkpoint_every // slots, 1), str(out / "checkpoints"),
                                             name_prefix="model"))  # fmt: skip
