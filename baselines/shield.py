@@ -92,7 +92,6 @@ from pettingzoo import ParallelEnv
 from pettingzoo.utils.wrappers import BaseParallelWrapper
 from scipy.special import ndtri
 
-from baselines.estimation import DEFAULT_ACCEL_PSD
 from baselines.mpc_qp import (
     CAP_BRAKING,
     DEFAULT_RHO,
@@ -104,15 +103,6 @@ from baselines.mpc_qp import (
 from baselines.policy import Policy
 from baselines.tracking import TRACKER_KINDS, optional_psd, tracker_settings
 from baselines.vo.constraints import (
-    DEFAULT_BARRIER_BRAKING,
-    DEFAULT_BARRIER_DELTA,
-    DEFAULT_HEAD_ON_BAND,
-    DEFAULT_MAX_NEIGHBORS,
-    DEFAULT_RESPONSIBILITY,
-    DEFAULT_SAFETY_MARGIN,
-    DEFAULT_SENSING_RADIUS,
-    DEFAULT_SLACK_URGENCY,
-    DEFAULT_TIME_HORIZON,
     VOConstraintBuilder,
     braking_barrier_rows,
     check_braking_share,
@@ -123,6 +113,11 @@ from baselines.vo.constraints import (
     urgency_weights,
 )
 from baselines.vo.neighbors import NeighborPipeline
+from baselines.vo.settings import (
+    PREDICTIVE_TIME_HORIZON,
+    SHIELD_TIME_HORIZON,
+    VOSettings,
+)
 from vo_env.noise import NoiseSpec
 from vo_env.validation import number
 
@@ -133,16 +128,6 @@ except ImportError:  # pragma: no cover - daqp is a core dependency; VOShield() 
 
 __all__ = ["ShieldWrapper", "ShieldedPolicy", "VOShield", "project_2d"]
 
-#: The shield's speed-and-separation share of the input bound (the VO-MPC's is 0.5). Two agents
-#: closing head-on at the cap, both braking at 90% of the bound, stop within the gap when
-#: 2 * share / 0.9 <= 1, i.e. share <= 0.45 (evidence for 0.4: docs/results.md s.14).
-SHIELD_BRAKING_SHARE = 0.4
-#: The shield's cone truncation, s (the VO-MPC's is 0.5): a one-step filter has no horizon of
-#: its own to see a collision coming, so its cones reach further ahead (docs/results.md s.14).
-SHIELD_TIME_HORIZON = 1.0
-#: The predictive filter's cone truncation, s: the VO-MPC's, since it plans a horizon of its own
-#: (docs/results.md s.14).
-PREDICTIVE_TIME_HORIZON = DEFAULT_TIME_HORIZON
 #: A proposal is safe when every row holds to this tolerance (m/s).
 SAFE_TOL = 1e-9
 #: A QP solution counts as satisfying a row to this tolerance (m/s), else it is softened.
@@ -202,120 +187,90 @@ class VOShield:
     """The chance-constrained VO safety filter (see the module docstring).
 
     Args:
-        delta, mode, kappa_cov, time_horizon, safety_margin, position_uncertainty,
-            responsibility: the VO rows, as in :class:`baselines.vo_mpc.VOMPC` (see
-            :class:`baselines.vo.constraints.VOConstraintBuilder`). ``time_horizon`` (s)
-            defaults to :data:`SHIELD_TIME_HORIZON` (1 s) for the one-step filter and
-            :data:`PREDICTIVE_TIME_HORIZON` (0.5 s) for the predictive one.
-        sensing_radius: only neighbours whose estimated centre is this close count, m.
-        max_neighbors: K, the nearest neighbours constrained per agent.
-        horizon: 1 for the one-step filter, M > 1 for the predictive filter.
-        noise: the shield's noise model; default the environment's (a perfect model).
-        tracker: ``"batch"`` (default) or ``"filterpy"``; accel_psd, prediction_accel_psd: the
-            Kalman filters' and the horizon prediction's unknown-acceleration densities (m^2/s^3);
-            quiet_accel_psd, passive_accel_psd: the IMM's quiet model and the separate filter of
-            inactive neighbours, as in :class:`baselines.vo_mpc.MPCBase`. The IMM is off by
-            default here: the shield guards arbitrary policies, and an IMM that trusts its quiet
-            model lags behind a learned policy's bang-bang swerves (docs/results.md s.14).
-        rho: L1 slack weight of the softened problem (per m/s of violation).
-        v_max: velocity bound per axis of the predictive plan, m/s.
+        settings: the VO pipeline's options (:class:`~baselines.vo.settings.VOSettings`;
+            default :meth:`VOSettings.shield() <baselines.vo.settings.VOSettings.shield>`). For
+            the shield: ``horizon`` 1 is the one-step filter, M > 1 the predictive one;
+            ``time_horizon`` None is :data:`SHIELD_TIME_HORIZON` (1 s) one-step and
+            :data:`PREDICTIVE_TIME_HORIZON` (0.5 s) predictive; ``barrier`` None is on for the
+            one-step filter (True with ``horizon > 1`` is an error); ``braking_share`` caps the
+            velocity (one-step: rows ``lo <= v_1 <= hi`` per axis; predictive: the same test of
+            the proposal, ``QPData.v_cap`` on the plan; relaxed to braking at 90% of the bound;
+            0 leaves the cap out, and with it the sight limit); the IMM is off (the shield
+            guards arbitrary policies, and an IMM that trusts its quiet model lags behind a
+            learned policy's bang-bang swerves); ``take_over_softened`` is on (see "Reciprocal
+            share" in the module docstring). Evidence: docs/results.md s.14.
         control_weight: the predictive filter's tiny input weight (keeps the planned inputs
             after the first one small).
-        braking_share: the speed-and-separation cap (one-step filter: rows ``lo <= v_1 <= hi``
-            per axis; predictive: the same test of the proposal, ``QPData.v_cap`` on the plan;
-            :func:`~baselines.vo.constraints.separation_speed_cap`,
-            relaxed to braking at 90% of the bound; default :data:`SHIELD_BRAKING_SHARE`, 0.4;
-            0 leaves the cap out, and with it the sight limit).
-        sight_limit: also cap every agent, whatever it sees, at the speed that stops it within
-            the sensing radius (space beyond it counts as occupied; default on). Learned
-            policies run at up to 5.7 m/s, and a neighbour that appears at 2 m is then too
-            close to avoid (docs/results.md s.14).
-        slack_urgency: m; the softened rows' weights ``clip(slack_urgency / gap, 1, 20)`` per
-            neighbour, as in the VO-MPC (default 0.3; 0: equal weights).
-        take_over_softened: toward a neighbour whose own action was softened (or braking) on
-            the previous call, take the full correction instead of the reciprocal share (see
-            "Reciprocal share" in the module docstring; default on).
-        neighbor_lookahead: s; constrain the K neighbours that come closest within this time
-            at their estimated velocities (default 0: the K nearest; the VO-MPC's option, 0.5 s
-            there). The comparison's scenes have at most K other entities, so it cannot change
-            them; it matters in crowds larger than K + 1.
-        barrier: add one braking-distance barrier row per neighbour
-            (:func:`~baselines.vo.constraints.braking_barrier_rows`; see "Braking barrier" in the
-            module docstring). Default None: on for the one-step filter; the predictive filter
-            does not take it (True with ``horizon > 1`` is an error).
-        barrier_braking: the barrier's deceleration as a share of the input bound, in (0, 1]
-            (default 0.8). barrier_delta: risk level of its quantiles (default 0.01).
+        sight_limit: with the cap, also cap every agent, whatever it sees, at the speed that
+            stops it within the sensing radius (space beyond it counts as occupied). Learned
+            policies run at up to 5.7 m/s, and a neighbour that appears at 2 m is then too close
+            to avoid.
+        **options: any field of the settings, overridden by name (``VOShield(horizon=10)``).
     """
 
     name = "vo-shield"
 
     def __init__(
         self,
-        delta: float = 0.1,
-        mode: str = "one-sided",
-        kappa_cov: str = "relative",
-        time_horizon: float | None = None,
-        safety_margin: float = DEFAULT_SAFETY_MARGIN,
-        position_uncertainty: bool = True,
-        responsibility: float = DEFAULT_RESPONSIBILITY,
-        head_on_band: float = DEFAULT_HEAD_ON_BAND,
-        sensing_radius: float = DEFAULT_SENSING_RADIUS,
-        max_neighbors: int = DEFAULT_MAX_NEIGHBORS,
-        horizon: int = 1,
-        noise: NoiseSpec | None = None,
-        tracker: str = "batch",
-        accel_psd: float = DEFAULT_ACCEL_PSD,
-        prediction_accel_psd: float = 0.1,
-        rho: float = DEFAULT_RHO,
-        v_max: float = 10.0,
+        settings: VOSettings | None = None,
+        *,
         control_weight: float = 1e-6,
-        quiet_accel_psd: float | None = None,
-        passive_accel_psd: float | None = 0.0,
-        braking_share: float = SHIELD_BRAKING_SHARE,
         sight_limit: bool = True,
-        slack_urgency: float = DEFAULT_SLACK_URGENCY,
-        take_over_softened: bool = True,
-        neighbor_lookahead: float = 0.0,
-        barrier: bool | None = None,
-        barrier_braking: float = DEFAULT_BARRIER_BRAKING,
-        barrier_delta: float = DEFAULT_BARRIER_DELTA,
+        **options: Any,
     ) -> None:
         require_solver("daqp", "the VO shield")
-        self.barrier = horizon == 1 if barrier is None else check_flag("barrier", barrier)
-        self.barrier_braking = number("barrier_braking", barrier_braking, minimum=0, maximum=1, open_min=True)
-        self.barrier_delta = number("barrier_delta", barrier_delta, minimum=0, maximum=0.5, open_min=True)
+        s = (settings if settings is not None else VOSettings.shield()).replace(**options)
+        self.vo_settings = s
+        horizon = s.horizon
+        self.barrier = horizon == 1 if s.barrier is None else check_flag("barrier", s.barrier)
+        self.barrier_braking = number(
+            "barrier_braking", s.barrier_braking, minimum=0, maximum=1, open_min=True
+        )
+        self.barrier_delta = number("barrier_delta", s.barrier_delta, minimum=0, maximum=0.5, open_min=True)
         if self.barrier and horizon != 1:
             raise ValueError("barrier=True needs the one-step filter (horizon=1)")
-        self.braking_share = check_braking_share(braking_share)
-        self.take_over_softened = check_flag("take_over_softened", take_over_softened)
-        self.neighbor_lookahead = check_lookahead(neighbor_lookahead)
+        self.braking_share = check_braking_share(s.braking_share)
+        self.take_over_softened = check_flag("take_over_softened", s.take_over_softened)
+        self.neighbor_lookahead = check_lookahead(s.neighbor_lookahead)
         self.sight_limit = check_flag("sight_limit", sight_limit)
-        self.slack_urgency = check_slack_urgency(slack_urgency)
+        self.slack_urgency = check_slack_urgency(s.slack_urgency)
+        time_horizon = s.time_horizon
         if time_horizon is None:
             time_horizon = SHIELD_TIME_HORIZON if horizon == 1 else PREDICTIVE_TIME_HORIZON
-        self._builder_options = dict(delta=delta, mode=mode, kappa_cov=kappa_cov, time_horizon=time_horizon,
-                                     safety_margin=safety_margin, position_uncertainty=position_uncertainty,
-                                     responsibility=responsibility, head_on_band=head_on_band)  # fmt: skip
+        self._builder_options = dict(
+            delta=s.delta,
+            mode=s.mode,
+            kappa_cov=s.kappa_cov,
+            time_horizon=time_horizon,
+            safety_margin=s.safety_margin,
+            position_uncertainty=s.position_uncertainty,
+            responsibility=s.responsibility,
+            head_on_band=s.head_on_band,
+        )
+        for key in ("position_delta", "passive_position_delta", "passive_time_horizon"):
+            if getattr(s, key) is not None:  # the key only when set (identity of older cells)
+                self._builder_options[key] = getattr(s, key)
         VOConstraintBuilder(NoiseSpec(), 0.05, **self._builder_options)  # validate now
-        for key, value in (("horizon", horizon), ("max_neighbors", max_neighbors)):
+        rho = DEFAULT_RHO if s.rho is None else s.rho
+        for key, value in (("horizon", horizon), ("max_neighbors", s.max_neighbors)):
             if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
                 raise ValueError(f"{key} must be an integer >= 1, got {value!r}")
-        for key, value in (("sensing_radius", sensing_radius), ("rho", rho), ("v_max", v_max),
+        for key, value in (("sensing_radius", s.sensing_radius), ("rho", rho), ("v_max", s.v_max),
                            ("control_weight", control_weight)):  # fmt: skip
             if not np.isfinite(value) or value <= 0:
                 raise ValueError(f"{key} must be a positive number, got {value!r}")
-        if tracker not in TRACKER_KINDS:
-            raise ValueError(f"tracker must be one of {TRACKER_KINDS}, got {tracker!r}")
-        self.quiet_accel_psd = optional_psd("quiet_accel_psd", quiet_accel_psd)
-        self.passive_accel_psd = optional_psd("passive_accel_psd", passive_accel_psd)
-        self.delta, self.mode = float(delta), mode
+        if s.tracker not in TRACKER_KINDS:
+            raise ValueError(f"tracker must be one of {TRACKER_KINDS}, got {s.tracker!r}")
+        self.quiet_accel_psd = optional_psd("quiet_accel_psd", s.quiet_accel_psd)
+        self.passive_accel_psd = optional_psd("passive_accel_psd", s.passive_accel_psd)
+        self.delta, self.mode = float(s.delta), s.mode
         self.horizon = int(horizon)
-        self.sensing_radius = float(sensing_radius)
-        self.max_neighbors = int(max_neighbors)
-        self.model_noise = noise
-        self.tracker_kind = tracker
-        self.accel_psd, self.prediction_accel_psd = float(accel_psd), float(prediction_accel_psd)
-        self.rho, self.v_max, self.control_weight = float(rho), float(v_max), float(control_weight)
+        self.sensing_radius = float(s.sensing_radius)
+        self.max_neighbors = int(s.max_neighbors)
+        self.model_noise = s.noise
+        self.tracker_kind = s.tracker
+        self.accel_psd, self.prediction_accel_psd = float(s.accel_psd), float(s.prediction_accel_psd)
+        self.rho, self.v_max, self.control_weight = float(rho), float(s.v_max), float(control_weight)
         self.last_info: dict[str, dict[str, Any]] = {}
         self._qp: DenseTrackingQP | None = None
         self._qp_key: tuple | None = None

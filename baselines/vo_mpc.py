@@ -45,18 +45,8 @@ from baselines.mpc_qp import CvxpyTrackingQP, DenseTrackingQP, QPData, require_s
 from baselines.policy import Policy
 from baselines.tracking import TRACKER_KINDS, optional_psd, tracker_settings
 from baselines.vo.constraints import (
-    DEFAULT_BARRIER_BRAKING,
-    DEFAULT_BARRIER_DELTA,
-    DEFAULT_BRAKING_SHARE,
-    DEFAULT_HEAD_ON_BAND,
     DEFAULT_MAX_NEIGHBORS,
-    DEFAULT_NEIGHBOR_LOOKAHEAD,
-    DEFAULT_PASSIVE_POSITION_DELTA,
-    DEFAULT_RESPONSIBILITY,
-    DEFAULT_SAFETY_MARGIN,
     DEFAULT_SENSING_RADIUS,
-    DEFAULT_SLACK_URGENCY,
-    DEFAULT_TIME_HORIZON,
     VOConstraintBuilder,
     braking_barrier,
     check_braking_share,
@@ -67,6 +57,7 @@ from baselines.vo.constraints import (
     urgency_weights,
 )
 from baselines.vo.neighbors import NeighborPipeline
+from baselines.vo.settings import VOSettings
 from vo_env.noise import NoiseSpec
 from vo_env.validation import number
 
@@ -337,91 +328,71 @@ class VOMPC(MPCBase):
     """The chance-constrained VO-MPC (see the module docstring).
 
     Args:
-        delta: risk level per neighbour, step and half-plane, in (0, 1) (paper: 0.1).
-        mode: ``"one-sided"`` (default) or ``"paper"``.
-        kappa_cov: ``"relative"`` (default) or ``"paper"``.
-        time_horizon: cones truncated at this many seconds (default 0.5 s; ``inf``: the paper's cone).
-        safety_margin: added to r_i + r_j in the cones, m (default 0.05).
-        position_uncertainty: inflate r_i + r_j by the position-error quantile (default on).
-        responsibility: share of the avoidance taken toward agents that also avoid (default 0.5,
-            reciprocal; 1 is the paper's full responsibility).
-        head_on_band: collision courses passing closer than this fraction of r_i + r_j pass on
-            the right (default 1: every collision course; 0: the sign rule alone).
-        slack_urgency: m; when the constraints cannot all be met, each neighbour's rows are
-            weighted by clip(slack_urgency / gap, 1, 20) (gap: estimated surface distance), so
-            the violation goes to the least urgent neighbours (default 0.3; 0: equal weights).
-        position_delta: risk level of the position inflation (default: ``delta``).
-        passive_position_delta: the same toward neighbours that do not avoid (movers, finished
-            agents, and with ``take_over_softened`` agents taken over: every neighbour the host
-            alone must clear; default 0.003,
-            :data:`~baselines.vo.constraints.DEFAULT_PASSIVE_POSITION_DELTA`; None: ``position_delta``).
-        neighbor_lookahead: s, the K neighbours constrained are those that come closest within
-            this time (default 0.5 s, :data:`~baselines.vo.constraints.DEFAULT_NEIGHBOR_LOOKAHEAD`;
-            0: the K nearest, as the paper and the deterministic MPC).
-        braking_share: speed-and-separation cap (default 0.5; 0 disables): while a neighbour is
-            ahead (within 60 degrees of the heading) at an estimated surface gap g, each axis of
-            the planned velocity is capped at ``sqrt(2 braking_share a_max g)``, the speed from
-            which braking at that share of the input bound stops short of where the neighbour
-            is (:func:`~baselines.vo.constraints.separation_speed_cap`). The cap is a hard bound
-            (never softened, relaxed only to what braking reaches), so an agent cannot sprint
-            into a crowd whose VO rows it can no longer all meet (docs/results.md s.14).
-        take_over_softened: toward a neighbour whose plan was softened on the previous step
-            (largest slack above :data:`SOFTENED_SLACK`, or a solver fallback) take the full
-            correction instead of the reciprocal share (:func:`~baselines.vo.constraints.
-            take_over_from`; the shield's default). Off by default (docs/results.md s.14): a plan
-            softened anywhere in its 25 steps counts, so in a crowd most neighbours lose their
-            half at once.
-        passive_time_horizon: s, cone truncation toward neighbours that do not avoid (movers,
-            static discs, finished agents; default None: ``time_horizon``).
-        The defaults were chosen by measurement on the paper's scenario 4 (docs/results.md).
-        **kwargs: see :class:`MPCBase`.
+        settings: the VO pipeline's options (:class:`~baselines.vo.settings.VOSettings`;
+            default :meth:`VOSettings.planner() <baselines.vo.settings.VOSettings.planner>`).
+        Q, R, solver, separate_slack_steps: the planner's own cost and QP (see :class:`MPCBase`).
+        **options: any field of the settings, overridden by name (``VOMPC(delta=0.05)``).
+
+    Notes on the planner's defaults: ``take_over_softened`` is off (a plan softened anywhere in
+    its 25 steps counts, so in a crowd most neighbours would lose their half at once), and the
+    speed-and-separation cap (``braking_share`` 0.5, :func:`~baselines.vo.constraints.
+    separation_speed_cap`) is a hard bound, never softened, relaxed only to what braking
+    reaches. The evidence behind each default: docs/results.md s.14.
     """
 
     name = "vo-mpc"
 
     def __init__(
         self,
-        delta: float = 0.1,
-        mode: str = "one-sided",
-        kappa_cov: str = "relative",
-        time_horizon: float = DEFAULT_TIME_HORIZON,
-        safety_margin: float = DEFAULT_SAFETY_MARGIN,
-        position_uncertainty: bool = True,
-        responsibility: float = DEFAULT_RESPONSIBILITY,
-        head_on_band: float = DEFAULT_HEAD_ON_BAND,
-        slack_urgency: float = DEFAULT_SLACK_URGENCY,
-        position_delta: float | None = None,
-        passive_position_delta: float | None = DEFAULT_PASSIVE_POSITION_DELTA,
-        braking_share: float = DEFAULT_BRAKING_SHARE,
-        take_over_softened: bool = False,
-        neighbor_lookahead: float = DEFAULT_NEIGHBOR_LOOKAHEAD,
-        passive_time_horizon: float | None = None,
-        barrier: bool = False,
-        barrier_braking: float = DEFAULT_BARRIER_BRAKING,
-        barrier_delta: float = DEFAULT_BARRIER_DELTA,
-        **kwargs: Any,
+        settings: VOSettings | None = None,
+        *,
+        Q: Any = None,
+        R: Any = None,
+        solver: str = "dense",
+        separate_slack_steps: int = 8,
+        **options: Any,
     ) -> None:
-        self.barrier = check_flag("barrier", barrier)
-        self.barrier_braking = number("barrier_braking", barrier_braking, minimum=0, maximum=1, open_min=True)
-        self.barrier_delta = number("barrier_delta", barrier_delta, minimum=0, maximum=0.5, open_min=True)
+        s = (settings if settings is not None else VOSettings.planner()).replace(**options)
+        for key in ("barrier", "time_horizon"):
+            if getattr(s, key) is None:
+                raise ValueError(f"{key}=None (chosen by the filter's horizon) is the shield's; the VO-MPC "
+                                 "needs a value")  # fmt: skip
+        self.vo_settings = s
+        self.barrier = check_flag("barrier", s.barrier)
+        self.barrier_braking = number(
+            "barrier_braking", s.barrier_braking, minimum=0, maximum=1, open_min=True
+        )
+        self.barrier_delta = number("barrier_delta", s.barrier_delta, minimum=0, maximum=0.5, open_min=True)
         self._barrier_q = float(ndtri(1.0 - self.barrier_delta))
-        self.take_over_softened = check_flag("take_over_softened", take_over_softened)
-        self.slack_urgency = check_slack_urgency(slack_urgency)
-        self.braking_share = check_braking_share(braking_share)
-        self._builder_options = dict(delta=delta, mode=mode, kappa_cov=kappa_cov, time_horizon=time_horizon,
-                                     safety_margin=safety_margin, position_uncertainty=position_uncertainty,
-                                     responsibility=responsibility, head_on_band=head_on_band,
-                                     position_delta=position_delta)  # fmt: skip
-        if passive_position_delta is not None:  # the key only when set (identity of older cells)
-            self._builder_options["passive_position_delta"] = passive_position_delta
-        if passive_time_horizon is not None:  # likewise
-            self._builder_options["passive_time_horizon"] = passive_time_horizon
+        self.take_over_softened = check_flag("take_over_softened", s.take_over_softened)
+        self.slack_urgency = check_slack_urgency(s.slack_urgency)
+        self.braking_share = check_braking_share(s.braking_share)
+        self._builder_options = dict(
+            delta=s.delta,
+            mode=s.mode,
+            kappa_cov=s.kappa_cov,
+            time_horizon=s.time_horizon,
+            safety_margin=s.safety_margin,
+            position_uncertainty=s.position_uncertainty,
+            responsibility=s.responsibility,
+            head_on_band=s.head_on_band,
+            position_delta=s.position_delta,
+        )
+        if s.passive_position_delta is not None:  # the key only when set (identity of older cells)
+            self._builder_options["passive_position_delta"] = s.passive_position_delta
+        if s.passive_time_horizon is not None:  # likewise
+            self._builder_options["passive_time_horizon"] = s.passive_time_horizon
         # validate now (clear errors at construction), rebuilt with the env's noise at reset
         probe = VOConstraintBuilder(NoiseSpec(), 0.05, **self._builder_options)
         self.rows_per_neighbor = probe.rows_per_neighbor + int(self.barrier)
-        super().__init__(neighbor_lookahead=neighbor_lookahead, **kwargs)
-        self.delta, self.mode = float(delta), mode
-        if mode == "paper":
+        super().__init__(horizon=s.horizon, Q=Q, R=R, v_max=s.v_max, sensing_radius=s.sensing_radius,
+                         max_neighbors=s.max_neighbors, solver=solver, tracker=s.tracker,
+                         accel_psd=s.accel_psd, prediction_accel_psd=s.prediction_accel_psd,
+                         noise=s.noise, rho=s.rho, separate_slack_steps=separate_slack_steps,
+                         quiet_accel_psd=s.quiet_accel_psd, passive_accel_psd=s.passive_accel_psd,
+                         neighbor_lookahead=s.neighbor_lookahead)  # fmt: skip
+        self.delta, self.mode = float(s.delta), s.mode
+        if s.mode == "paper":
             self.name = "vo-mpc-paper"
 
     def settings(self) -> dict[str, Any]:

@@ -19,8 +19,9 @@ from baselines.goal import GoalTracking
 from baselines.lab.evaluation import run_episode
 from baselines.lab.registry import make_policy
 from baselines.policy import Policy
-from baselines.shield import SHIELD_BRAKING_SHARE, ShieldedPolicy, ShieldWrapper, VOShield, project_2d
+from baselines.shield import ShieldedPolicy, ShieldWrapper, VOShield, project_2d
 from baselines.vo.geometry import choose_side, kappa, truncated_half_plane
+from baselines.vo.settings import SHIELD_BRAKING_SHARE
 from vo_env import Scenario
 from vo_env.dynamics import DoubleIntegrator
 from vo_env.noise import NoiseSpec

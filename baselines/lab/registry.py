@@ -40,28 +40,12 @@ def _vo_mpc(**kw):
     return VOMPC(**kw)
 
 
-#: The paper's Problem 2 as published (only erf -> erfinv corrected): both half-planes, the
-#: host-only kappa, the untruncated cone, full responsibility, no radius inflation, no speed cap,
-#: one Kalman filter per neighbour, the K nearest neighbours.
-PAPER_LITERAL = {
-    "mode": "paper",
-    "kappa_cov": "paper",
-    "time_horizon": float("inf"),
-    "safety_margin": 0.0,
-    "position_uncertainty": False,
-    "responsibility": 1.0,
-    "braking_share": 0.0,
-    "quiet_accel_psd": None,  # one CV Kalman filter per neighbour, as in the paper
-    "passive_accel_psd": None,
-    "passive_position_delta": None,
-    "neighbor_lookahead": 0.0,  # the K nearest neighbours
-}
-
-
 def _vo_mpc_paper(**kw):
+    """The paper's Problem 2 as published (:meth:`~baselines.vo.settings.VOSettings.paper`)."""
+    from baselines.vo.settings import VOSettings
     from baselines.vo_mpc import VOMPC
 
-    return VOMPC(**{**PAPER_LITERAL, **kw})
+    return VOMPC(VOSettings.paper(), **kw)
 
 
 def _det_mpc(**kw):

@@ -36,7 +36,7 @@ _FAR = 1e6  # padding slots sit this far away (never constraining)
 
 #: The settings the VO-MPC and the shield default to, in one place, so the shield filters with
 #: the planner's constraints (the shield sets its own cone truncation and braking share:
-#: shield.SHIELD_TIME_HORIZON, shield.SHIELD_BRAKING_SHARE). The measurements behind each value
+#: settings.SHIELD_TIME_HORIZON, settings.SHIELD_BRAKING_SHARE). The measurements behind each value
 #: are in docs/results.md s.14.
 #: The VO-MPC's cone truncation, s. Shorter than the shield's 1 s: with 1 s, kappa (about
 #: 0.5 m/s at noise 4) exceeds the truncation's (d - r) / tau between agents resting 0.8 m

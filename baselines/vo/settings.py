@@ -1,0 +1,155 @@
+"""One settings object for the VO pipeline that the VO-MPC and the shield share, with presets.
+
+:class:`VOSettings` holds every option of the shared pipeline (risk levels and cones, neighbour
+selection and tracking, speed caps, the braking barrier, slack weighting and the QP's horizon);
+the planner and the shield differ only in their presets and in their own cost:
+
+==============  ===========================================================================
+preset          for
+==============  ===========================================================================
+``planner()``   :class:`~baselines.vo_mpc.VOMPC` (``vo-mpc``): 25 steps, reciprocal, capped
+``shield()``    :class:`~baselines.shield.VOShield`: one step, the barrier, full take-over
+``paper()``     the paper's Problem 2 as published (``vo-mpc-paper``)
+==============  ===========================================================================
+
+``VOMPC(settings, **options)`` and ``VOShield(settings, **options)`` take a preset (default
+their own) with any field overridden by name, so ``VOShield(horizon=10)`` and
+``VOShield(VOSettings.shield().replace(horizon=10))`` are the same filter. The evidence behind
+the defaults is in docs/results.md s.14.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields, replace
+from typing import Any
+
+from baselines.estimation import DEFAULT_ACCEL_PSD
+from baselines.mpc_qp import DEFAULT_RHO
+from baselines.vo.constraints import (
+    DEFAULT_BARRIER_BRAKING,
+    DEFAULT_BARRIER_DELTA,
+    DEFAULT_BRAKING_SHARE,
+    DEFAULT_HEAD_ON_BAND,
+    DEFAULT_MAX_NEIGHBORS,
+    DEFAULT_NEIGHBOR_LOOKAHEAD,
+    DEFAULT_PASSIVE_POSITION_DELTA,
+    DEFAULT_RESPONSIBILITY,
+    DEFAULT_SAFETY_MARGIN,
+    DEFAULT_SENSING_RADIUS,
+    DEFAULT_SLACK_URGENCY,
+    DEFAULT_TIME_HORIZON,
+)
+from vo_env.noise import NoiseSpec
+
+#: The shield's speed-and-separation share of the input bound (the VO-MPC's is 0.5). Two agents
+#: closing head-on at the cap, both braking at 90% of the bound, stop within the gap when
+#: 2 * share / 0.9 <= 1, i.e. share <= 0.45.
+SHIELD_BRAKING_SHARE = 0.4
+#: The one-step shield's cone truncation, s (the VO-MPC's is 0.5): a one-step filter has no
+#: horizon of its own to see a collision coming, so its cones reach further ahead.
+SHIELD_TIME_HORIZON = 1.0
+#: The predictive filter's cone truncation, s: the VO-MPC's, since it plans a horizon of its own.
+PREDICTIVE_TIME_HORIZON = DEFAULT_TIME_HORIZON
+
+
+@dataclass(frozen=True)
+class VOSettings:
+    """Options of the VO pipeline (the planner's and the shield's presets differ; see the table).
+
+    Risk and cones:
+        delta: risk level per neighbour, step and half-plane, in (0, 1) (paper: 0.1).
+        mode: ``"one-sided"`` or ``"paper"`` (both half-planes).
+        kappa_cov: ``"relative"`` or ``"paper"`` (the host-only kappa).
+        time_horizon: s, cones truncated at this time (``inf``: the paper's cone; None, shield
+            only: 1 s one-step, 0.5 s predictive).
+        passive_time_horizon: s, the same toward neighbours that do not avoid (None: as above).
+        safety_margin: m, added to r_i + r_j in the cones.
+        position_uncertainty: inflate r_i + r_j by the position-error quantile.
+        position_delta: risk level of that inflation (None: ``delta``).
+        passive_position_delta: the same toward neighbours that do not avoid (None:
+            ``position_delta``).
+        responsibility: share of the avoidance taken toward agents that also avoid (0.5
+            reciprocal, 1 the paper's full responsibility).
+        head_on_band: collision courses passing closer than this fraction of r_i + r_j pass on
+            the right (0: the sign rule alone).
+    Neighbours and tracking:
+        sensing_radius: m; max_neighbors: K neighbours constrained.
+        neighbor_lookahead: s, the K are those that come closest within this time (0: nearest).
+        take_over_softened: full correction toward a neighbour softened on the previous step.
+        tracker: ``"batch"`` or ``"filterpy"``; accel_psd, prediction_accel_psd: m^2/s^3, the
+            Kalman filters' and the open-loop prediction's unknown-acceleration densities;
+        quiet_accel_psd: IMM with a quiet model of this psd (None: one filter);
+        passive_accel_psd: separate filter for neighbours that do not avoid (None: as others).
+        noise: the model's noise (None: the environment's).
+    Caps, barrier and the QP:
+        braking_share: speed-and-separation cap as a share of the input bound (0: off).
+        barrier: the braking-distance barrier rows (None, shield only: on for one step).
+        barrier_braking: the barrier's braking share of a_max; barrier_delta: its risk level.
+        slack_urgency: m, rows weighted by clip(slack_urgency / gap, 1, 20) (0: equal).
+        horizon: steps the QP covers (the planner's horizon; the shield: 1 one-step, more
+            predictive); v_max: m/s per axis; rho: L1 slack weight (None: the QP's default).
+    """
+
+    delta: float = 0.1
+    mode: str = "one-sided"
+    kappa_cov: str = "relative"
+    time_horizon: float | None = DEFAULT_TIME_HORIZON
+    passive_time_horizon: float | None = None
+    safety_margin: float = DEFAULT_SAFETY_MARGIN
+    position_uncertainty: bool = True
+    position_delta: float | None = None
+    passive_position_delta: float | None = DEFAULT_PASSIVE_POSITION_DELTA
+    responsibility: float = DEFAULT_RESPONSIBILITY
+    head_on_band: float = DEFAULT_HEAD_ON_BAND
+    sensing_radius: float = DEFAULT_SENSING_RADIUS
+    max_neighbors: int = DEFAULT_MAX_NEIGHBORS
+    neighbor_lookahead: float = DEFAULT_NEIGHBOR_LOOKAHEAD
+    take_over_softened: bool = False
+    tracker: str = "batch"
+    accel_psd: float = DEFAULT_ACCEL_PSD
+    prediction_accel_psd: float = 0.1
+    quiet_accel_psd: float | None = None
+    passive_accel_psd: float | None = 0.0
+    noise: NoiseSpec | None = None
+    braking_share: float = DEFAULT_BRAKING_SHARE
+    barrier: bool | None = False
+    barrier_braking: float = DEFAULT_BARRIER_BRAKING
+    barrier_delta: float = DEFAULT_BARRIER_DELTA
+    slack_urgency: float = DEFAULT_SLACK_URGENCY
+    horizon: int = 25
+    v_max: float = 10.0
+    rho: float | None = None
+
+    @classmethod
+    def planner(cls) -> VOSettings:
+        """The VO-MPC's defaults (``vo-mpc``)."""
+        return cls()
+
+    @classmethod
+    def shield(cls) -> VOSettings:
+        """The shield's defaults: one step, cones to 1 s, the barrier, full take-over."""
+        return cls(time_horizon=None, passive_position_delta=None, neighbor_lookahead=0.0,
+                   take_over_softened=True, braking_share=SHIELD_BRAKING_SHARE, barrier=None,
+                   horizon=1, rho=DEFAULT_RHO)  # fmt: skip
+
+    @classmethod
+    def paper(cls) -> VOSettings:
+        """The paper's Problem 2 as published (only erf -> erfinv corrected): both half-planes,
+        the host-only kappa, the untruncated cone, full responsibility, no radius inflation, no
+        speed cap, one Kalman filter per neighbour, the K nearest neighbours."""
+        return cls(mode="paper", kappa_cov="paper", time_horizon=float("inf"), safety_margin=0.0,
+                   position_uncertainty=False, responsibility=1.0, braking_share=0.0,
+                   quiet_accel_psd=None, passive_accel_psd=None, passive_position_delta=None,
+                   neighbor_lookahead=0.0)  # fmt: skip
+
+    def replace(self, **options: Any) -> VOSettings:
+        """These settings with the named fields changed (ValueError naming an unknown one)."""
+        unknown = sorted(set(options) - FIELD_NAMES)
+        if unknown:
+            raise ValueError(f"unknown VO setting(s) {', '.join(map(repr, unknown))}; "
+                             f"known: {', '.join(sorted(FIELD_NAMES))}")  # fmt: skip
+        return replace(self, **options)
+
+
+#: The names of the fields of :class:`VOSettings`.
+FIELD_NAMES = frozenset(f.name for f in fields(VOSettings))
