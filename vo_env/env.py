@@ -437,29 +437,13 @@ class VOParallelEnv(ParallelEnv):
         goals = sc.goals
         amap = self.agent_name_mapping
         observations, infos = {}, {}
-        if self.compact_infos:  # fixed-shape entries only (see "Options" in the module docstring)
+        compact = self.compact_infos  # fixed-shape entries only (see "Options" in the module docstring)
+        if compact:
             goals = goals.copy()  # writable rows (the scenario's are read-only), for torch.as_tensor
-            for a in agents:
-                i = amap[a]
-                observations[a] = obs[i]
-                infos[a] = {
-                    "state": own[i],
-                    "goal": goals[i],
-                    "radius": radius_l[i],
-                    "reference": reference[i],
-                    "step": step,
-                    "time": t,
-                    "dt": dt,
-                    "collision": collided_l[i],
-                    "clearance": clearance_l[i],
-                    "goal_reached": reached_l[i],
-                }
-            return observations, infos
         for a in agents:
             i = amap[a]
-            m = slice(counts[i]) if prefix else valid[i]
             observations[a] = obs[i]
-            infos[a] = {
+            info = {
                 "state": own[i],
                 "goal": goals[i],
                 "radius": radius_l[i],
@@ -467,17 +451,20 @@ class VOParallelEnv(ParallelEnv):
                 "step": step,
                 "time": t,
                 "dt": dt,
-                "neighbors": {
+            }
+            if not compact:
+                m = slice(counts[i]) if prefix else valid[i]
+                info["neighbors"] = {
                     "ids": idx[i, m],
                     "states": nb_states[i, m],
                     "radii": nb_radii[i, m],
                     "is_agent": is_agent[i, m],
                     "active": active[i, m],
-                },
-                "collision": collided_l[i],
-                "clearance": clearance_l[i],
-                "goal_reached": reached_l[i],
-            }
+                }
+            info["collision"] = collided_l[i]
+            info["clearance"] = clearance_l[i]
+            info["goal_reached"] = reached_l[i]
+            infos[a] = info
         return observations, infos
 
     def _entity_states(self) -> np.ndarray:

@@ -38,6 +38,23 @@ class EvalSpec:
 _WORKER: dict[str, Any] = {}
 
 
+def scene_options(args: Any) -> dict[str, Any]:
+    """The env options that a command's scene flags ask for.
+
+    Reads ``scenario_file`` (or ``scenario``), ``noise_scale`` and, when set (not None),
+    ``n_agents``, ``max_steps`` and ``noise_truncation`` from ``args`` (an argparse namespace).
+    """
+    options: dict[str, Any] = {"noise_scale": args.noise_scale}
+    if args.scenario_file is not None:
+        options["scenario_file"] = str(args.scenario_file)
+    else:
+        options["scenario"] = args.scenario
+    for key in ("n_agents", "max_steps", "noise_truncation"):
+        if getattr(args, key, None) is not None:
+            options[key] = getattr(args, key)
+    return options
+
+
 def _worker_init(spec: EvalSpec) -> None:
     one_blas_thread()
     _WORKER["env"] = spec.make_env()

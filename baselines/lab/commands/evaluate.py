@@ -27,7 +27,7 @@ from datetime import datetime, timezone
 from pathlib import Path
 
 from agents.sb3_policy import PICKLE_WARNING, TRUST_FLAG_HELP, trust_all_models
-from baselines.lab.evaluation import EvalSpec, evaluate, summarize
+from baselines.lab.evaluation import EvalSpec, evaluate, scene_options, summarize
 from baselines.lab.ray_backend import check_ray_address
 from baselines.lab.registry import policy_names
 from vo_env import validation as check
@@ -93,17 +93,7 @@ def parse_args(argv=None) -> argparse.Namespace:
 
 
 def build_spec(args: argparse.Namespace) -> EvalSpec:
-    env_options: dict = {"noise_scale": args.noise_scale}
-    if args.scenario_file is not None:
-        env_options["scenario_file"] = str(args.scenario_file)
-    else:
-        env_options["scenario"] = args.scenario
-    if args.n_agents is not None:
-        env_options["n_agents"] = args.n_agents
-    if args.max_steps is not None:
-        env_options["max_steps"] = args.max_steps
-    if args.noise_truncation is not None:
-        env_options["noise_truncation"] = args.noise_truncation
+    env_options = scene_options(args)
     policy_options: dict = {}
     for key, name in (("delta", "delta"), ("horizon", "horizon"), ("mode", "mode")):
         value = getattr(args, key)

@@ -22,7 +22,7 @@ from pathlib import Path
 
 from agents.sb3_policy import PICKLE_WARNING, TRUST_FLAG_HELP, trust_all_models
 from baselines.lab import plotting
-from baselines.lab.evaluation import EvalSpec, run_episode
+from baselines.lab.evaluation import EvalSpec, run_episode, scene_options
 from baselines.lab.registry import policy_names
 from vo_env import validation as check
 from vo_env.catalogue import SCENARIOS
@@ -62,16 +62,7 @@ def _num(x: float | None, spec: str) -> str:
 
 def main(argv=None) -> int:
     args = parse_args(argv)
-    env_options: dict = {"noise_scale": args.noise_scale, "record": True}
-    if args.scenario_file is not None:
-        env_options["scenario_file"] = str(args.scenario_file)
-    else:
-        env_options["scenario"] = args.scenario
-    if args.n_agents is not None:
-        env_options["n_agents"] = args.n_agents
-    if args.max_steps is not None:
-        env_options["max_steps"] = args.max_steps
-    spec = EvalSpec(args.policy, env_options)
+    spec = EvalSpec(args.policy, {**scene_options(args), "record": True})
     try:
         env = spec.make_env()
         policy = spec.make_policy()
