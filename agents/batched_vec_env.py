@@ -15,9 +15,10 @@ all. Per slot, SB3's conventions, as :class:`agents.vec_env.MultiAgentVecEnv` fo
   fixed team size there is no padding at all;
 * a world whose agents are all done is reset in the same step (the batched env's auto-reset).
 
-Observations are multiplied by ``obs_scale`` and actions by ``action_scale`` (a policy that acts
-in [-1, 1] with ``action_scale = accel_limit``), as the ``ScaleObservations`` and
-``ScaleActions`` wrappers do for PettingZoo envs.
+Observations are divided by ``obs_scale`` (per entry) and actions multiplied by
+``action_scale`` (a policy that acts in [-1, 1] with ``action_scale = accel_limit``), as the
+``ScaleObservations`` and ``ScaleActions`` wrappers do for PettingZoo envs (tested: the same
+observations, bit for bit, as a wrapped ParallelEnv).
 """
 
 from __future__ import annotations
@@ -39,7 +40,8 @@ class BatchedVecEnv(AgentSlotVecEnv):
 
     Args:
         env: the batched env.
-        obs_scale: optional (D,) multiplier of every observation.
+        obs_scale: optional (D,) positive divisor of every observation (physical scales, as
+            :func:`agents.wrappers.observation_scale`).
         action_scale: physical action = ``action_scale`` * policy action (m/s^2 per unit).
     """
 
@@ -49,8 +51,10 @@ class BatchedVecEnv(AgentSlotVecEnv):
         self.env = env
         dim = env.single_observation_space.shape[0]
         self.obs_scale = None if obs_scale is None else np.asarray(obs_scale, dtype=np.float32)
-        if self.obs_scale is not None and self.obs_scale.shape != (dim,):
-            raise ValueError(f"obs_scale must have shape ({dim},), got {self.obs_scale.shape}")
+        if self.obs_scale is not None and (self.obs_scale.shape != (dim,) or not np.all(self.obs_scale > 0)):
+            raise ValueError(
+                f"obs_scale must be positive with shape ({dim},), got shape {self.obs_scale.shape}"
+            )
         if not (np.isfinite(action_scale) and action_scale > 0):
             raise ValueError(f"action_scale must be a positive number, got {action_scale!r}")
         self.action_scale = float(action_scale)
@@ -74,7 +78,7 @@ class BatchedVecEnv(AgentSlotVecEnv):
         return array[self.slot_world, self.slot_agent]
 
     def _scaled(self, obs: np.ndarray) -> np.ndarray:
-        return obs if self.obs_scale is None else obs * self.obs_scale
+        return obs if self.obs_scale is None else obs / self.obs_scale
 
     # ----------------------------------------------------------------- seeding / reset
     def seed(self, seed: int | None = None) -> list[int | None]:
@@ -96,7 +100,9 @@ class BatchedVecEnv(AgentSlotVecEnv):
         actions = self._take_actions()
         env = self.env
         full = np.zeros((env.num_worlds, env.max_agents, 2))
-        full[self.slot_world, self.slot_agent] = actions.reshape(self.num_envs, 2) * self.action_scale
+        full[self.slot_world, self.slot_agent] = (
+            np.asarray(actions, dtype=np.float64).reshape(self.num_envs, 2) * self.action_scale
+        )
         obs, rewards, terminated, truncated, info = env.step(full)
         acted = self._slots(info["acted"])
         ended = self._slots(terminated | truncated) & acted

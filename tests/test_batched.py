@@ -145,6 +145,8 @@ def test_bad_construction_is_named():
         BatchedEnv("circle", 2, render_mode="rgb_array")
     with pytest.raises(ValueError, match="noise_scale"):
         BatchedEnv("circle", 2, noise_scale=-1.0)
+    with pytest.raises(ValueError, match="set_world_options"):
+        BatchedEnv("circle", 1, n_agents=2).reset(seed=0, options={"n_agents": 3})
     with pytest.raises(ValueError, match="unknown scenario"):
         BatchedEnv("circle", 2, world_options=[{}, {"scenario": "nowhere"}])
 
@@ -183,3 +185,18 @@ def test_batched_contacts_and_neighbours_agree_with_one_world_code(scene):
         i, d = nearest_neighbors(pos[w, slots], n_w, 3, 1.5)
         np.testing.assert_array_equal(index[w, agents], np.where(i >= 0, slots[np.maximum(i, 0)], -1))
         np.testing.assert_array_equal(dist[w, agents], d)
+
+
+def test_new_world_options_apply_from_each_world_s_next_scene():
+    batch = BatchedEnv("stress", 2, world_options=[{"n_agents": 3, "difficulty": 1.0}] * 2, max_steps=3)
+    batch.reset(seed=1)
+    batch.set_world_options([{"n_agents": 3, "difficulty": 0.0}, {"n_agents": 2, "difficulty": 0.0}])
+    assert all("m" in sc.name for sc in batch.scenarios)  # the running scenes are untouched
+    for _ in range(3):  # the step limit ends both worlds; their next scenes use the new options
+        _, _, _, _, info = batch.step(np.zeros((2, 3, 2)))
+    assert info["world_done"].all() and batch.n_agents.tolist() == [3, 2]
+    assert all(sc.n_obstacles == 0 for sc in batch.scenarios)  # difficulty 0: no movers, no statics
+    with pytest.raises(ValueError, match="needs 5 agent"):
+        batch.set_world_options([{"n_agents": 5}, {"n_agents": 2}])
+    with pytest.raises(ValueError, match="dt"):
+        batch.set_world_options([{"n_agents": 3, "dt": 0.1}, {"n_agents": 2}])

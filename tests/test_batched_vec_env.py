@@ -43,6 +43,28 @@ def test_an_agent_at_its_goal_ends_then_pads_until_its_world_ends():
     assert venv.real_steps == 8 + 7 and venv.padding_steps == 1
 
 
+def test_slots_see_what_a_wrapped_parallel_env_shows_its_agents():
+    """One world: the slots' observations are ScaleObservations(ScaleActions(ParallelEnv))'s,
+    bit for bit, and the same policy actions move both worlds alike (noise on)."""
+    from agents.wrappers import ScaleActions, ScaleObservations
+
+    env = ScaleObservations(ScaleActions(vo_env.parallel_env("movers", n_agents=4, max_neighbors=4)))
+    batch = vo_env.batched_env("movers", 1, n_agents=4)
+    venv = BatchedVecEnv(batch, observation_scale(4), batch.accel_limit)
+    np.testing.assert_array_equal(venv.obs_scale, env.scale)
+    venv.seed(9)
+    obs = venv.reset()
+    wrapped, _ = env.reset(seed=9)
+    rng = np.random.default_rng(0)
+    for _ in range(40):
+        for a, o in wrapped.items():
+            np.testing.assert_array_equal(obs[env.unwrapped.agent_name_mapping[a]], o)
+        actions = rng.uniform(-1.2, 1.2, (4, 2)).astype(np.float32)
+        obs, rewards, _, _ = venv.step(actions)
+        wrapped, env_rewards, _, _, _ = env.step({a: actions[i] for i, a in enumerate(env.agents)})
+        np.testing.assert_allclose(rewards, [env_rewards[a] for a in env.possible_agents], rtol=1e-6)
+
+
 def test_actions_are_scaled_to_accelerations():
     batch = vo_env.batched_env("circle", 1, n_agents=2, noise_scale=0.0)
     venv = BatchedVecEnv(batch, action_scale=batch.accel_limit)
@@ -56,6 +78,8 @@ def test_bad_scales_are_named():
     batch = vo_env.batched_env("circle", 1, n_agents=2)
     with pytest.raises(ValueError, match="obs_scale"):
         BatchedVecEnv(batch, obs_scale=np.ones(3))
+    with pytest.raises(ValueError, match="obs_scale must be positive"):
+        BatchedVecEnv(batch, obs_scale=np.zeros(35))
     with pytest.raises(ValueError, match="action_scale"):
         BatchedVecEnv(batch, action_scale=0.0)
 

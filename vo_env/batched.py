@@ -193,8 +193,16 @@ class BatchedEnv:
         return self._capacity.copy()
 
     # ------------------------------------------------------------------ episodes
-    def reset(self, seed: int | None = None) -> tuple[np.ndarray, dict[str, np.ndarray]]:
-        """Start every world over; world ``j``'s first scene is seeded by ``seed + j`` (see above)."""
+    def reset(
+        self, seed: int | None = None, options: dict | None = None
+    ) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+        """Start every world over; world ``j``'s first scene is seeded by ``seed + j`` (see above).
+
+        ``options`` (Gymnasium's reset argument) takes no entries: scene options are set at
+        construction or with :meth:`set_world_options`.
+        """
+        if options:
+            raise ValueError(f"reset options {sorted(options)} are not supported; use set_world_options()")
         if seed is not None:
             seed = check.integer("seed", seed, minimum=0)
         self.np_random, _ = seeding.np_random(seed)

@@ -205,7 +205,9 @@ def tradeoff_figures(summaries: list[tuple[Cell, dict]], out: Path) -> list[str]
         points = {}
         for cell, s in summaries:
             if cell.spec.env_options["noise_scale"] == noise and s["scenes"]:
-                name = cell.spec.policy + (f" {cell.spec.policy_options}" if cell.spec.policy_options else "")
+                kind, sep, path = cell.spec.policy.partition(":")  # a model file shows as its stem
+                name = kind + (f":{Path(path).stem}" if sep else "")
+                name += "".join(f" {k}={v}" for k, v in cell.spec.policy_options.items())
                 points[name] = (1.0 - s["collision_free"], s["goal_rate"], s["ms_per_agent_step"])
         if points:
             name = f"tradeoff_noise{noise:g}.png"
