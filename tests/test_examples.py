@@ -34,12 +34,20 @@ def run_example(name: str, cwd: Path, *args: str) -> str:
 def test_every_example_has_a_docstring_that_says_how_to_run_it():
     scripts = sorted(EXAMPLES.glob("*.py"))
     assert {p.name for p in scripts} >= {"env_loop.py", "train_sb3.py", "shield_custom_policy.py",
-                                         "torchrl_rollout.py"}  # fmt: skip
+                                         "torchrl_rollout.py", "batched_loop.py"}  # fmt: skip
     for path in scripts:
         text = path.read_text(encoding="utf-8")
         assert text.startswith('"""'), path.name
         doc = text.split('"""')[1]
         assert f"python examples/{path.name}" in doc and "--tiny" in doc, path.name
+
+
+def test_batched_loop_counts_the_episodes_its_worlds_finish(tmp_path):
+    summary = json.loads(run_example("batched_loop.py", tmp_path, "--tiny").strip().splitlines()[-1])
+    # 8 worlds of 12 agents, 40-step episodes: 60 steps end each world once, by truncation
+    assert (summary["worlds"], summary["steps"], summary["episodes"]) == (8, 60, 8)
+    assert summary["agent_steps_per_s"] > 0 and summary["all_home_rate"] == 0.0
+    assert 0.0 <= summary["collision_rate"] <= 1.0
 
 
 def test_env_loop_prints_the_episode_summary(tmp_path):
