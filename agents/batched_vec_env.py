@@ -32,6 +32,7 @@ import numpy as np
 from stable_baselines3.common.vec_env.base_vec_env import VecEnvIndices, VecEnvObs, VecEnvStepReturn
 
 from agents.vec_env import AgentSlotVecEnv
+from agents.wrappers import checked_scale
 from vo_env.batched import BatchedEnv
 
 
@@ -50,11 +51,7 @@ class BatchedVecEnv(AgentSlotVecEnv):
     ) -> None:
         self.env = env
         dim = env.single_observation_space.shape[0]
-        self.obs_scale = None if obs_scale is None else np.asarray(obs_scale, dtype=np.float32)
-        if self.obs_scale is not None and (self.obs_scale.shape != (dim,) or not np.all(self.obs_scale > 0)):
-            raise ValueError(
-                f"obs_scale must be positive with shape ({dim},), got shape {self.obs_scale.shape}"
-            )
+        self.obs_scale = None if obs_scale is None else checked_scale("obs_scale", obs_scale, dim)
         if not (np.isfinite(action_scale) and action_scale > 0):
             raise ValueError(f"action_scale must be a positive number, got {action_scale!r}")
         self.action_scale = float(action_scale)
@@ -113,7 +110,6 @@ class BatchedVecEnv(AgentSlotVecEnv):
         self.real_steps += n_real
         self.padding_steps += self.num_envs - n_real
         live_next = self._slots(info["live"])
-        world_reset = info["world_done"][self.slot_world]
         # a slot shows an observation if its agent acts next step (a reset world's first one);
         # padding shows zeros
         obs_s = np.where(live_next[:, None], self._slots(obs), np.float32(0.0))
@@ -130,11 +126,8 @@ class BatchedVecEnv(AgentSlotVecEnv):
                 infos[s]["TimeLimit.truncated"] = bool(truncated_s[s])
                 infos[s]["episode"] = self._episode_info(s)
                 infos[s]["is_success"] = bool(success[s])
-            self._ep_return[ended] = 0.0
+            self._ep_return[ended] = 0.0  # (padding slots never count: they are zero already)
             self._ep_length[ended] = 0
-        if world_reset.any():
-            self._ep_return[world_reset] = 0.0
-            self._ep_length[world_reset] = 0
         return self._scaled(obs_s), rewards_s.astype(np.float32), dones, infos
 
     # ----------------------------------------------------------------- VecEnv plumbing

@@ -54,6 +54,14 @@ def observation_scale(n_neighbors: int, scales: ObsScales = ObsScales()) -> np.n
     return out
 
 
+def checked_scale(name: str, scale: np.ndarray, dim: int) -> np.ndarray:
+    """``scale`` as float32 after checking it is a positive (dim,) divisor (ValueError naming ``name``)."""
+    out = np.asarray(scale, dtype=np.float32)
+    if out.shape != (dim,) or not np.all(out > 0):
+        raise ValueError(f"{name} must be positive with shape ({dim},), got shape {out.shape}")
+    return out
+
+
 class ScaleObservations(BaseParallelWrapper):
     """Divide every observation (reset and step, including final ones) by a fixed scale vector.
 
@@ -68,9 +76,7 @@ class ScaleObservations(BaseParallelWrapper):
         dim = env.observation_space(env.possible_agents[0]).shape[0]
         if scale is None:
             scale = observation_scale((dim - SELF_FEATURES) // NEIGHBOR_FEATURES)
-        self.scale = np.asarray(scale, dtype=np.float32)
-        if self.scale.shape != (dim,) or not np.all(self.scale > 0):
-            raise ValueError(f"scale must be positive with shape ({dim},), got shape {self.scale.shape}")
+        self.scale = checked_scale("scale", scale, dim)
         self._space = gymnasium.spaces.Box(-np.inf, np.inf, (dim,), np.float32)
 
     def observation_space(self, agent: str) -> gymnasium.spaces.Box:

@@ -63,7 +63,7 @@ from vo_env import validation as check
 from vo_env.env import VOParallelEnv
 from vo_env.metrics import batched_contacts
 from vo_env.observation import build_observations, measure, observation_size
-from vo_env.scenarios import Scenario
+from vo_env.scenarios import Scenario, straight_line_reference
 from vo_env.sensing import (
     BRUTE_FORCE_MAX,
     nearest_from_distances,
@@ -209,7 +209,8 @@ class BatchedEnv:
         for j in range(self.num_worlds):
             self._load(j, None if seed is None else seed + j)
         self._started = True
-        collided, distances = self._contacts()
+        distances = self._distances()
+        collided = self._contacts(distances)
         obs = self._observe(distances)
         return obs, {"present": self.world.present.copy(), "live": self.live.copy(), "collision": collided}
 
@@ -250,7 +251,8 @@ class BatchedEnv:
         u_sq = np.einsum("bij,bij->bi", u, u)
         to_goal = world.x[..., :2] - self.goals
         goal_dist = np.sqrt(np.add.reduce(to_goal * to_goal, axis=-1))
-        collided, distances = self._contacts()
+        distances = self._distances()
+        collided = self._contacts(distances)
         self._collided_ever |= collided & world.present
         at_goal_live = (goal_dist <= self._goal_tolerance[:, None]) & acted
         reached_now = at_goal_live & ~self._reached
@@ -288,7 +290,7 @@ class BatchedEnv:
         for j in ended.tolist():
             self._load(j, None)
         if len(ended):
-            obs[ended] = self._observe(self._contacts(ended)[1], ended)
+            obs[ended] = self._observe(self._distances(ended), ended)
         info["present"] = world.present.copy()
         info["live"] = self.live.copy()
         return obs, rewards, terminated, truncated, info
@@ -314,21 +316,22 @@ class BatchedEnv:
         obstacles = np.concatenate([w.obstacle_pos[sel], w.obstacle_vel[sel]], axis=-1)
         return np.concatenate([w.x[sel], obstacles], axis=1)
 
-    def _contacts(self, worlds: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray | None]:
-        """(collided (B', N), distances) of the given worlds (default all).
-
-        ``distances``: the (B', N, N + M) observer distances, computed once for the contacts and
-        reused by the neighbour search (None beyond the brute-force size).
-        """
+    def _distances(self, worlds: np.ndarray | None = None) -> np.ndarray | None:
+        """(B', N, N + M) observer distances of the given worlds (default all), computed once per
+        step for the contacts and the neighbour search; None beyond the brute-force size."""
         w = self.world
         sel = slice(None) if worlds is None else worlds
+        if self.max_agents + self.max_obstacles > BRUTE_FORCE_MAX:
+            return None
         positions = np.concatenate([w.x[sel, :, :2], w.obstacle_pos[sel]], axis=1)
-        present = w.entity_present[sel]
-        n = self.max_agents
-        if positions.shape[1] > BRUTE_FORCE_MAX:
-            return batched_contacts(positions, w.radii[sel], present, n)[0], None
-        d = observer_distances(positions, n, present)
-        return batched_contacts(positions, w.radii[sel], present, n, distances=d)[0], d
+        return observer_distances(positions, self.max_agents, w.entity_present[sel])
+
+    def _contacts(self, distances: np.ndarray | None) -> np.ndarray:
+        """(B, N) agents in collision now, from :meth:`_distances` (all worlds)."""
+        w = self.world
+        return batched_contacts(w.positions, w.radii, w.entity_present, self.max_agents, distances=distances)[
+            0
+        ]
 
     def _observe(self, distances: np.ndarray | None, worlds: np.ndarray | None = None) -> np.ndarray:
         """(B', N, D) observations of the given worlds (noise drawn for those only)."""
@@ -350,12 +353,8 @@ class BatchedEnv:
     def _reference_now(self, sel: slice | np.ndarray) -> np.ndarray:
         """(B', N, 4) each world's reference state at its current step (as ``Scenario.reference_states``)."""
         t = self.world.time_step[sel] * self.dt
-        duration = self._ref_duration[sel]
-        frac = np.clip(t / duration, 0.0, 1.0)
-        starts = self.starts[sel]
-        pos = starts + (self.goals[sel] - starts) * frac[:, None, None]
-        vel = np.where((t < duration)[:, None, None], self._ref_velocity[sel], 0.0)
-        return np.concatenate([pos, vel], axis=-1)
+        return straight_line_reference(self.starts[sel], self.goals[sel], self._ref_velocity[sel],
+                                       self._ref_duration[sel][:, None], t[:, None])  # fmt: skip
 
     def close(self) -> None:
         for tpl in self._templates.values():

@@ -112,18 +112,12 @@ def batched_contacts(
         collided = np.zeros((b, n_agents), dtype=bool)
         nearest = np.full((b, n_agents), margin)
         for w in range(b):
-            slots = np.flatnonzero(present[w])
+            slots = np.flatnonzero(present[w])  # the present agents first, then the obstacles
             n_w = int(np.count_nonzero(slots < n_agents))
-            i, j, d, _ = close_pairs(positions[w, slots], radii[w, slots], n_w, margin)
-            if len(d):
-                clear = d - radii[w, slots[i]] - radii[w, slots[j]]
-                near = nearest[w]
-                np.minimum.at(near, slots[i], clear)
-                agent_j = j < n_w
-                np.minimum.at(near, slots[j[agent_j]], clear[agent_j])
-                contact = clear < 0.0
-                collided[w, slots[i[contact]]] = True
-                collided[w, slots[j[contact & agent_j]]] = True
+            pair_radii = radii[w, slots]
+            i, j, d, _ = close_pairs(positions[w, slots], pair_radii, n_w, margin)
+            agents = slots[:n_w]
+            collided[w, agents], nearest[w, agents], _, _ = pair_contacts(i, j, d, pair_radii, n_w, margin)
         return collided, nearest
     if distances is None:
         distances = observer_distances(positions, n_agents, present)
@@ -136,6 +130,29 @@ def batched_contacts(
     agents_present = present[:, :n_agents]
     collided = (clear < 0.0).any(axis=-1) & agents_present
     return collided, np.where(agents_present, np.minimum(clear.min(axis=-1), margin), margin)
+
+
+def pair_contacts(
+    i: np.ndarray, j: np.ndarray, d: np.ndarray, radii: np.ndarray, n_agents: int, margin: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """What the close pairs of :func:`close_pairs` say about each agent.
+
+    Returns:
+        (collided, nearest, clear, contact): (n_agents,) bool in contact with anyone,
+        (n_agents,) smallest clearance capped at ``margin`` (m), and per pair its clearance
+        ``(d - r_i) - r_j`` (m) and whether it is a contact.
+    """
+    nearest = np.full(n_agents, margin)
+    collided = np.zeros(n_agents, dtype=bool)
+    clear = d - radii[i] - radii[j]
+    contact = clear < 0.0
+    if len(d):
+        np.minimum.at(nearest, i, clear)
+        agent_j = j < n_agents
+        np.minimum.at(nearest, j[agent_j], clear[agent_j])
+        collided[i[contact]] = True
+        collided[j[contact & agent_j]] = True
+    return collided, nearest, clear, contact
 
 
 @lru_cache(maxsize=16)
@@ -213,16 +230,8 @@ class EpisodeStats:
         n = self.n_agents
         margin = CLEARANCE_HORIZON
         i, j, d, dmin = close_pairs(positions, self.radii, n, margin)
-        nearest = np.full(n, margin)
-        collided = np.zeros(n, dtype=bool)
+        collided, nearest, clear, contact = pair_contacts(i, j, d, self.radii, n, margin)
         if len(d):
-            clear = d - self.radii[i] - self.radii[j]
-            np.minimum.at(nearest, i, clear)
-            agent_j = j < n
-            np.minimum.at(nearest, j[agent_j], clear[agent_j])
-            contact = clear < 0.0
-            collided[i[contact]] = True
-            collided[j[contact & agent_j]] = True
             pairs_now = set(zip(i[contact].tolist(), j[contact].tolist(), strict=True))
             self.min_clearance = min(self.min_clearance, float(clear.min()))
         else:

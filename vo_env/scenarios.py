@@ -201,14 +201,26 @@ class Scenario:
         duration, then held at the goal (zero velocity).
         """
         t = (step + np.arange(horizon + 1)) * self.dt
-        frac = np.clip(t / self.reference_duration, 0.0, 1.0)
-        pos = self.starts[:, None, :] + (self.goals - self.starts)[:, None, :] * frac[None, :, None]
-        moving = (t < self.reference_duration)[None, :, None]
-        vel = np.where(moving, self.reference_velocity()[:, None, :], 0.0)
-        return np.concatenate([pos, vel], axis=-1)
+        return straight_line_reference(self.starts[:, None, :], self.goals[:, None, :],
+                                       self.reference_velocity()[:, None, :], self.reference_duration,
+                                       t[None, :])  # fmt: skip
 
     def with_options(self, **changes) -> Scenario:
         return replace(self, **changes)
+
+
+def straight_line_reference(
+    starts: np.ndarray, goals: np.ndarray, velocity: np.ndarray, duration: float | np.ndarray, t: np.ndarray
+) -> np.ndarray:
+    """Reference states [p, v] at times ``t`` (s) of the start-to-goal line traversed in ``duration``.
+
+    ``starts``, ``goals``, ``velocity`` (m, m, m/s) have shape (..., 2); ``duration`` and ``t``
+    broadcast against their leading axes. Held at the goal (zero velocity) from ``duration`` on.
+    """
+    frac = np.clip(t / duration, 0.0, 1.0)
+    pos = starts + (goals - starts) * frac[..., None]
+    vel = np.where((t < duration)[..., None], velocity, 0.0)
+    return np.concatenate([pos, vel], axis=-1)
 
 
 #: Discs handled per KD-tree ball query in :func:`first_overlap` (bounds its memory).
