@@ -246,10 +246,10 @@ class VOShield:
             position_uncertainty=s.position_uncertainty,
             responsibility=s.responsibility,
             head_on_band=s.head_on_band,
+            position_delta=s.position_delta,
+            passive_position_delta=s.passive_position_delta,
+            passive_time_horizon=s.passive_time_horizon,
         )
-        for key in ("position_delta", "passive_position_delta", "passive_time_horizon"):
-            if getattr(s, key) is not None:  # the key only when set (identity of older cells)
-                self._builder_options[key] = getattr(s, key)
         VOConstraintBuilder(NoiseSpec(), 0.05, **self._builder_options)  # validate now
         rho = DEFAULT_RHO if s.rho is None else s.rho
         for key, value in (("horizon", horizon), ("max_neighbors", s.max_neighbors)):
@@ -290,20 +290,14 @@ class VOShield:
             "v_max": self.v_max,
             "control_weight": self.control_weight,
             **tracker_settings(self.quiet_accel_psd, self.passive_accel_psd),
-            **({"braking_share": self.braking_share} if self.braking_share else {}),
-            **({"sight_limit": True} if self.braking_share and self.sight_limit else {}),
-            **({"slack_urgency": self.slack_urgency} if self.slack_urgency else {}),
-            **({"take_over_softened": True} if self.take_over_softened else {}),
-            **({"neighbor_lookahead": self.neighbor_lookahead} if self.neighbor_lookahead else {}),
-            **(
-                {
-                    "barrier": True,
-                    "barrier_braking": self.barrier_braking,
-                    "barrier_delta": self.barrier_delta,
-                }
-                if self.barrier
-                else {}
-            ),
+            "braking_share": self.braking_share,
+            "sight_limit": self.sight_limit,
+            "slack_urgency": self.slack_urgency,
+            "take_over_softened": self.take_over_softened,
+            "neighbor_lookahead": self.neighbor_lookahead,
+            "barrier": self.barrier,
+            "barrier_braking": self.barrier_braking,
+            "barrier_delta": self.barrier_delta,
         }
 
     # ------------------------------------------------------------------ episode set-up

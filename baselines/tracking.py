@@ -24,17 +24,12 @@ def optional_psd(name: str, value: float | None) -> float | None:
 
 
 def tracker_settings(quiet_accel_psd: float | None, passive_accel_psd: float | None) -> dict:
-    """The optional tracker settings of a policy's ``settings()``: only those that are set.
-
-    Leaving unset ones out keeps the identity of results recorded before they existed.
-    """
-    out: dict = {}
-    if quiet_accel_psd is not None:
-        out["quiet_accel_psd"] = quiet_accel_psd
-        out["imm_switch_prob"] = DEFAULT_SWITCH_PROB
-    if passive_accel_psd is not None:
-        out["passive_accel_psd"] = passive_accel_psd
-    return out
+    """The optional tracker settings of a policy's ``settings()`` (None: not used)."""
+    return {
+        "quiet_accel_psd": quiet_accel_psd,
+        "imm_switch_prob": DEFAULT_SWITCH_PROB,
+        "passive_accel_psd": passive_accel_psd,
+    }
 
 
 def make_team_tracker(

@@ -175,8 +175,7 @@ class MPCBase(Policy):
             "rho": self.rho,
             "separate_slack_steps": self.separate_slack_steps,
             **tracker_settings(self.quiet_accel_psd, self.passive_accel_psd),
-            # the key only when on, so cells recorded before the option existed keep theirs
-            **({"neighbor_lookahead": self.neighbor_lookahead} if self.neighbor_lookahead else {}),
+            "neighbor_lookahead": self.neighbor_lookahead,
         }
 
     # ------------------------------------------------------------------ episode set-up
@@ -377,11 +376,9 @@ class VOMPC(MPCBase):
             responsibility=s.responsibility,
             head_on_band=s.head_on_band,
             position_delta=s.position_delta,
+            passive_position_delta=s.passive_position_delta,
+            passive_time_horizon=s.passive_time_horizon,
         )
-        if s.passive_position_delta is not None:  # the key only when set (identity of older cells)
-            self._builder_options["passive_position_delta"] = s.passive_position_delta
-        if s.passive_time_horizon is not None:  # likewise
-            self._builder_options["passive_time_horizon"] = s.passive_time_horizon
         # validate now (clear errors at construction), rebuilt with the env's noise at reset
         probe = VOConstraintBuilder(NoiseSpec(), 0.05, **self._builder_options)
         self.rows_per_neighbor = probe.rows_per_neighbor + int(self.barrier)
@@ -396,14 +393,16 @@ class VOMPC(MPCBase):
             self.name = "vo-mpc-paper"
 
     def settings(self) -> dict[str, Any]:
-        out = {**super().settings(), **self._builder_options, "slack_urgency": self.slack_urgency}
-        if self.braking_share:  # the key only when on, so cells of runs without the cap keep theirs
-            out["braking_share"] = self.braking_share
-        if self.take_over_softened:  # likewise
-            out["take_over_softened"] = True
-        if self.barrier:  # likewise
-            out.update(barrier=True, barrier_braking=self.barrier_braking, barrier_delta=self.barrier_delta)
-        return out
+        return {
+            **super().settings(),
+            **self._builder_options,
+            "slack_urgency": self.slack_urgency,
+            "braking_share": self.braking_share,
+            "take_over_softened": self.take_over_softened,
+            "barrier": self.barrier,
+            "barrier_braking": self.barrier_braking,
+            "barrier_delta": self.barrier_delta,
+        }
 
     def reset(self, env, seed=None) -> None:
         super().reset(env, seed)

@@ -89,7 +89,7 @@ def test_the_shield_barrier_acts_where_the_truncated_cone_does_not():
     u = shield.filter({"agent_0": u_prop}, {"agent_0": infos["agent_0"]})["agent_0"]
     np.testing.assert_allclose(u, [-A_MAX, 0.0], atol=1e-6)
     assert shield.last_info["agent_0"]["status"] == "softened"
-    assert shield.settings()["barrier"] is True and "barrier" not in plain.settings()
+    assert shield.settings()["barrier"] is True and plain.settings()["barrier"] is False
 
 
 def test_barrier_options_are_checked():
@@ -112,7 +112,7 @@ def test_the_vo_mpc_barrier_adds_one_row_per_neighbour_and_step_and_keeps_the_sw
 
     plain, barrier = make_policy("vo-mpc"), make_policy("vo-mpc", barrier=True)
     assert barrier.rows_per_neighbor == plain.rows_per_neighbor + 1
-    assert barrier.settings()["barrier"] is True and "barrier" not in plain.settings()
+    assert barrier.settings()["barrier"] is True and plain.settings()["barrier"] is False
     env = vo_env.parallel_env(circle(2, speed=2.4, circle_radius=3.0), noise_scale=1.0)
     row = run_episode(env, barrier, 0)
     assert row["success"] and row["goal_reached"] and row["fallbacks"] == 0

@@ -32,7 +32,7 @@ def test_help_lists_every_sub_command(tmp_path):
     assert proc.returncode == 0
     listed = re.findall(r"^    (\w+)\s", proc.stdout, flags=re.M)
     assert listed == list(COMMANDS) == ["run", "evaluate", "train", "compare", "reproduce", "benchmark",
-                                        "stress", "scenarios"]  # fmt: skip
+                                        "stress", "scenarios", "migrate"]  # fmt: skip
 
 
 @pytest.mark.parametrize("argv", [[], ["teleport"], ["--bogus"]])

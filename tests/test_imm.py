@@ -134,7 +134,11 @@ def test_factory_builds_what_the_settings_ask_for():
     for bad in (-1.0, np.nan, np.inf, "1", True):
         with pytest.raises(ValueError, match="quiet_accel_psd"):
             optional_psd("quiet_accel_psd", bad)
-    assert tracker_settings(None, None) == {}
+    assert tracker_settings(None, None) == {
+        "quiet_accel_psd": None,
+        "imm_switch_prob": 0.2,
+        "passive_accel_psd": None,
+    }
     expected = {"quiet_accel_psd": 1.0, "imm_switch_prob": 0.2, "passive_accel_psd": 0.0}
     assert tracker_settings(1.0, 0.0) == expected
 
@@ -154,7 +158,7 @@ def test_planners_default_to_one_filter_plus_passive_tracks_and_the_imm_is_an_op
     paper = make_policy("vo-mpc-paper")
     paper.reset(env, seed=0)
     assert type(paper.neighbors.tracker) is BatchTeamTracker
-    assert "quiet_accel_psd" not in paper.settings() and "passive_accel_psd" not in paper.settings()
+    assert paper.settings()["quiet_accel_psd"] is None and paper.settings()["passive_accel_psd"] is None
     assert make_policy("vo-mpc").settings()["passive_accel_psd"] == 0.0
     imm = make_policy("vo-mpc", quiet_accel_psd=1.0)
     imm.reset(env, seed=0)

@@ -179,7 +179,7 @@ def test_the_speed_cap_limits_closing_in_on_a_neighbour_ahead():
     u = shield.filter({"agent_0": np.zeros(2)}, scene_infos([fast, [0.8, 0.0, 3.0, 0.0]]))["agent_0"]
     np.testing.assert_allclose(u, [-0.9 * A_MAX, 0.0], atol=1e-9)
     assert not shield.last_info["agent_0"]["fallback"]
-    assert shield.settings()["braking_share"] == 0.4 and "braking_share" not in free.settings()
+    assert shield.settings()["braking_share"] == 0.4 and free.settings()["braking_share"] == 0.0
     for bad in (-0.5, 2.0, float("nan")):
         with pytest.raises(ValueError, match="braking_share"):
             VOShield(braking_share=bad)
@@ -207,8 +207,7 @@ def test_the_sight_limit_caps_an_agent_that_sees_nothing():
     blind = VOShield(sight_limit=False)
     blind.reset(fake_env(1, noise))
     assert blind.filter({"agent_0": u_prop}, scene_infos([fast]))["agent_0"] is u_prop
-    assert shield.settings()["sight_limit"] is True and "sight_limit" not in blind.settings()
-    assert "sight_limit" not in VOShield(braking_share=0.0).settings()  # no cap, no sight limit
+    assert shield.settings()["sight_limit"] is True and blind.settings()["sight_limit"] is False
     with pytest.raises(ValueError, match="sight_limit"):
         VOShield(sight_limit="yes")
 
@@ -272,7 +271,7 @@ def test_a_neighbour_softened_last_step_gets_the_full_correction():
     assert h["take_over"][1, 0] == h["full"][1, 0] != h["reciprocal"][1, 0]
     assert h["take_over"][1, 1] == h["reciprocal"][1, 1] != h["full"][1, 1]
     assert shields["take_over"].settings()["take_over_softened"] is True
-    assert "take_over_softened" not in shields["reciprocal"].settings()
+    assert shields["reciprocal"].settings()["take_over_softened"] is False
     with pytest.raises(ValueError, match="take_over_softened"):
         VOShield(take_over_softened="yes")
 
@@ -280,7 +279,7 @@ def test_a_neighbour_softened_last_step_gets_the_full_correction():
 def test_neighbor_lookahead_option():
     """Off by default (the K nearest, no settings key, so recorded cells keep their identity); set,
     it is recorded and passed to the neighbour ranking; bad values are rejected by name."""
-    assert "neighbor_lookahead" not in VOShield().settings()
+    assert VOShield().settings()["neighbor_lookahead"] == 0.0
     assert VOShield(neighbor_lookahead=1.0).settings()["neighbor_lookahead"] == 1.0
     for bad in (-1.0, float("nan"), "1"):
         with pytest.raises(ValueError, match="neighbor_lookahead"):
@@ -297,8 +296,8 @@ def test_softened_projection_meets_the_heavier_row_first():
     assert s == pytest.approx(1.2, abs=1e-5)
     u, s, status = project_2d(g, h, u_prop, A_MAX, weights=np.array([20.0, 1.0]))
     assert status == "softened" and u == pytest.approx([1.0, 0.3], abs=1e-6) and s == pytest.approx(2.0)
-    assert VOShield().settings()["slack_urgency"] == 0.3 and "slack_urgency" not in VOShield(
-        slack_urgency=0.0).settings()  # fmt: skip
+    assert VOShield().settings()["slack_urgency"] == 0.3
+    assert VOShield(slack_urgency=0.0).settings()["slack_urgency"] == 0.0
     for bad in (-1.0, float("nan")):
         with pytest.raises(ValueError, match="slack_urgency"):
             VOShield(slack_urgency=bad)

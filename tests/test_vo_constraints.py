@@ -166,7 +166,7 @@ def test_passive_position_delta_inflates_only_toward_neighbours_that_do_not_avoi
 
 def test_braking_share_option():
     assert "braking_share" in make_policy("vo-mpc").settings()
-    assert "braking_share" not in make_policy("vo-mpc", braking_share=0.0).settings()
+    assert make_policy("vo-mpc", braking_share=0.0).settings()["braking_share"] == 0.0
     assert make_policy("vo-mpc-paper").braking_share == 0.0
     for bad in (-0.1, 1.5, float("nan"), True):
         with pytest.raises(ValueError, match="braking_share"):

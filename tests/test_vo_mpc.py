@@ -136,7 +136,7 @@ def test_take_over_changes_nothing_until_a_plan_is_softened():
     records exactly the softened agents and changes the plans of their neighbours."""
     env = vo_env.parallel_env("paper4", noise_scale=4.0)
     on, off = make_policy("vo-mpc", take_over_softened=True), make_policy("vo-mpc")
-    assert on.settings()["take_over_softened"] is True and "take_over_softened" not in off.settings()
+    assert on.settings()["take_over_softened"] is True and off.settings()["take_over_softened"] is False
     obs, infos = env.reset(seed=5)
     on.reset(env, 5)
     off.reset(env, 5)
@@ -169,13 +169,14 @@ def test_paper_mode_and_det_mpc_run_and_report_slack():
 def test_neighbour_ranking_and_passive_risk_defaults(monkeypatch):
     """The VO-MPC ranks neighbours with a 0.5 s look-ahead from the hosts' measured velocities and
     uses 0.003 toward passive neighbours (both recorded in settings); the paper-literal variant
-    and the deterministic MPC keep the K nearest and record neither."""
+    and the deterministic MPC keep the K nearest and record that."""
     import baselines.vo.neighbors as neighbors
 
     settings = make_policy("vo-mpc").settings()
     assert settings["neighbor_lookahead"] == 0.5 and settings["passive_position_delta"] == 0.003
     for name in ("vo-mpc-paper", "det-mpc"):
-        assert not {"neighbor_lookahead", "passive_position_delta"} & set(make_policy(name).settings())
+        other = make_policy(name).settings()
+        assert other["neighbor_lookahead"] == 0.0 and other.get("passive_position_delta") is None
     seen = []
     real = neighbors.gather_neighbors
     monkeypatch.setattr(neighbors, "gather_neighbors", lambda *a: seen.append(a) or real(*a))

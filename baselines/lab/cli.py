@@ -29,6 +29,7 @@ COMMANDS: dict[str, tuple[str, str, str]] = {
     "benchmark": ("benchmark", "speed of the env, the planner and the shield, side by side", "lab"),
     "stress": ("stress", "procedurally drawn scenes x policies x noise levels (resumable)", "lab"),
     "scenarios": ("scenarios", "list the built-in scenes and the shipped scenario files", ""),
+    "migrate": ("migrate", "upgrade saved experiment cells to the current cell schema", "lab"),
 }
 
 

@@ -16,12 +16,15 @@ still resumes: new episodes are appended to ``<key>.jsonl`` beside it. :func:`lo
 gives the episodes of an experiment folder as a pandas DataFrame.
 
 The key is readable and unique: ``<label>_<scenario>_<policy>_noise<s>_<hash>``, where the
-hash covers the policy name, policy options, the policy's resolved settings (defaults
-included, ``Policy.settings()``), environment options and base seed. A learned policy
+hash covers the cell schema (:data:`CELL_SCHEMA`), the policy name, policy options, the
+policy's full resolved settings (every setting, defaults included, ``Policy.settings()``),
+environment options and base seed. A learned policy
 ``"ppo:PATH"`` is named by the model file's name and identified by its content hash, so the
 same model gives the same cells in any checkout. Changing any option, or a
 default of the code, therefore makes a new cell instead of mixing results. If a ``.spec.json`` exists
-with a different identity (a hash collision or a hand-edited file) the cell is refused.
+with a different identity (a hash collision or a hand-edited file) the cell is refused. Cells
+of an older schema are not read; :mod:`baselines.lab.migration` (``vo-env migrate``) upgrades
+them.
 
 Example::
 
@@ -69,6 +72,11 @@ __all__ = [
     "repair_jsonl",
     "row_problem",
 ]
+
+
+#: The version of :meth:`Cell.identity`. 1: a policy setting was recorded only while its option
+#: was on (cells written before 2026-12-17); 2: every setting, always, and this number.
+CELL_SCHEMA = 2
 
 
 def canonical(obj: Any) -> Any:
@@ -150,6 +158,7 @@ class Cell:
         that a changed default makes a new cell rather than mixing old and new results.
         """
         identity = {
+            "schema": CELL_SCHEMA,
             "policy": _policy_label(self.spec.policy),
             "policy_options": self.spec.policy_options,
             "env_options": self.spec.env_options,
@@ -166,8 +175,12 @@ class Cell:
 
     @property
     def digest(self) -> str:
-        text = json.dumps(self.identity(), sort_keys=True)
-        return hashlib.sha1(text.encode()).hexdigest()[:10]
+        return self.digest_of(self.identity())
+
+    @staticmethod
+    def digest_of(identity: dict[str, Any]) -> str:
+        """The 10 hex digits of a cell identity that end its key."""
+        return hashlib.sha1(json.dumps(identity, sort_keys=True).encode()).hexdigest()[:10]
 
     @property
     def key(self) -> str:
@@ -382,6 +395,20 @@ class CellStore:
     def spec_path(self, cell: Cell) -> Path:
         return self.root / f"{cell.key}.spec.json"
 
+    def old_schema_specs(self) -> list[Path]:
+        """The spec files in the store written under an older :data:`CELL_SCHEMA` (not read),
+        leaving out those the migration marked stale (their settings no longer hold)."""
+        old = []
+        for path in sorted(self.root.glob("*.spec.json")):
+            try:
+                saved = json.loads(path.read_text(encoding="utf-8"))
+                schema = saved["identity"].get("schema", 1)
+            except (json.JSONDecodeError, UnicodeDecodeError, KeyError, TypeError, AttributeError):
+                continue  # check_spec names an unreadable spec when its cell is run
+            if schema != CELL_SCHEMA and "stale" not in saved:
+                old.append(path)
+        return old
+
     # ------------------------------------------------------------------ reading
     def check_spec(self, cell: Cell) -> None:
         """Raise :class:`CellMismatchError` if the saved spec is not this cell's."""
@@ -528,6 +555,10 @@ class CellStore:
             if n_done < cell.episodes:
                 todo.append((cell, done))
         self.log(f"{desc}: {len(cells)} cells, {cached} episodes cached, {missing} to run")
+        old = self.old_schema_specs()
+        if old and missing:
+            self.log(f"note: {len(old)} cell(s) in {self.root} have an older schema and are not read; "
+                     f"`vo-env migrate {self.root}` upgrades those whose settings still hold")  # fmt: skip
         bar = tqdm(total=missing, desc=desc, disable=not progress or missing == 0, dynamic_ncols=True)
         try:
             for cell, done in todo:
