@@ -101,25 +101,16 @@ from baselines.mpc_qp import (
     speed_cap_bounds,
 )
 from baselines.policy import Policy
-from baselines.tracking import TRACKER_KINDS, optional_psd, tracker_settings
 from baselines.vo.constraints import (
     VOConstraintBuilder,
     braking_barrier_rows,
-    check_braking_share,
     check_flag,
-    check_lookahead,
-    check_slack_urgency,
     separation_speed_cap,
     urgency_weights,
 )
 from baselines.vo.neighbors import NeighborPipeline
-from baselines.vo.settings import (
-    PREDICTIVE_TIME_HORIZON,
-    SHIELD_TIME_HORIZON,
-    VOSettings,
-)
-from vo_env.noise import NoiseSpec
-from vo_env.validation import number
+from baselines.vo.settings import VOSettings
+from vo_env.validation import positive
 
 try:
     import daqp
@@ -221,84 +212,28 @@ class VOShield:
         require_solver("daqp", "the VO shield")
         s = (settings if settings is not None else VOSettings.shield()).replace(**options)
         self.vo_settings = s
-        horizon = s.horizon
-        self.barrier = horizon == 1 if s.barrier is None else check_flag("barrier", s.barrier)
-        self.barrier_braking = number(
-            "barrier_braking", s.barrier_braking, minimum=0, maximum=1, open_min=True
-        )
-        self.barrier_delta = number("barrier_delta", s.barrier_delta, minimum=0, maximum=0.5, open_min=True)
-        if self.barrier and horizon != 1:
-            raise ValueError("barrier=True needs the one-step filter (horizon=1)")
-        self.braking_share = check_braking_share(s.braking_share)
-        self.take_over_softened = check_flag("take_over_softened", s.take_over_softened)
-        self.neighbor_lookahead = check_lookahead(s.neighbor_lookahead)
+        r = s.resolved()
+        self._resolved = r
         self.sight_limit = check_flag("sight_limit", sight_limit)
-        self.slack_urgency = check_slack_urgency(s.slack_urgency)
-        time_horizon = s.time_horizon
-        if time_horizon is None:
-            time_horizon = SHIELD_TIME_HORIZON if horizon == 1 else PREDICTIVE_TIME_HORIZON
-        self._builder_options = dict(
-            delta=s.delta,
-            mode=s.mode,
-            kappa_cov=s.kappa_cov,
-            time_horizon=time_horizon,
-            safety_margin=s.safety_margin,
-            position_uncertainty=s.position_uncertainty,
-            responsibility=s.responsibility,
-            head_on_band=s.head_on_band,
-            position_delta=s.position_delta,
-            passive_position_delta=s.passive_position_delta,
-            passive_time_horizon=s.passive_time_horizon,
-        )
-        VOConstraintBuilder(NoiseSpec(), 0.05, **self._builder_options)  # validate now
-        rho = DEFAULT_RHO if s.rho is None else s.rho
-        for key, value in (("horizon", horizon), ("max_neighbors", s.max_neighbors)):
-            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
-                raise ValueError(f"{key} must be an integer >= 1, got {value!r}")
-        for key, value in (("sensing_radius", s.sensing_radius), ("rho", rho), ("v_max", s.v_max),
-                           ("control_weight", control_weight)):  # fmt: skip
-            if not np.isfinite(value) or value <= 0:
-                raise ValueError(f"{key} must be a positive number, got {value!r}")
-        if s.tracker not in TRACKER_KINDS:
-            raise ValueError(f"tracker must be one of {TRACKER_KINDS}, got {s.tracker!r}")
-        self.quiet_accel_psd = optional_psd("quiet_accel_psd", s.quiet_accel_psd)
-        self.passive_accel_psd = optional_psd("passive_accel_psd", s.passive_accel_psd)
-        self.delta, self.mode = float(s.delta), s.mode
-        self.horizon = int(horizon)
-        self.sensing_radius = float(s.sensing_radius)
-        self.max_neighbors = int(s.max_neighbors)
-        self.model_noise = s.noise
-        self.tracker_kind = s.tracker
-        self.accel_psd, self.prediction_accel_psd = float(s.accel_psd), float(s.prediction_accel_psd)
-        self.rho, self.v_max, self.control_weight = float(rho), float(s.v_max), float(control_weight)
+        self.control_weight = positive("control_weight", control_weight)
+        self.barrier, self.barrier_braking, self.barrier_delta = r.barrier, r.barrier_braking, r.barrier_delta
+        self.braking_share, self.slack_urgency = r.braking_share, r.slack_urgency
+        self.take_over_softened, self.neighbor_lookahead = r.take_over_softened, r.neighbor_lookahead
+        self._builder_options = r.builder_options()
+        self.quiet_accel_psd, self.passive_accel_psd = r.quiet_accel_psd, r.passive_accel_psd
+        self.delta, self.mode = float(r.delta), r.mode
+        self.horizon, self.sensing_radius, self.max_neighbors = r.horizon, r.sensing_radius, r.max_neighbors
+        self.model_noise, self.tracker_kind = r.noise, r.tracker
+        self.accel_psd, self.prediction_accel_psd = r.accel_psd, r.prediction_accel_psd
+        self.rho, self.v_max = r.rho, r.v_max
         self.last_info: dict[str, dict[str, Any]] = {}
         self._qp: DenseTrackingQP | None = None
         self._qp_key: tuple | None = None
 
     def settings(self) -> dict[str, Any]:
         """Every setting that changes the filter, defaults resolved (see ``Policy.settings``)."""
-        return {
-            **self._builder_options,
-            "horizon": self.horizon,
-            "sensing_radius": self.sensing_radius,
-            "max_neighbors": self.max_neighbors,
-            "noise": None if self.model_noise is None else repr(self.model_noise),
-            "tracker": self.tracker_kind,
-            "accel_psd": self.accel_psd,
-            "prediction_accel_psd": self.prediction_accel_psd,
-            "rho": self.rho,
-            "v_max": self.v_max,
-            "control_weight": self.control_weight,
-            **tracker_settings(self.quiet_accel_psd, self.passive_accel_psd),
-            "braking_share": self.braking_share,
-            "sight_limit": self.sight_limit,
-            "slack_urgency": self.slack_urgency,
-            "take_over_softened": self.take_over_softened,
-            "neighbor_lookahead": self.neighbor_lookahead,
-            "barrier": self.barrier,
-            "barrier_braking": self.barrier_braking,
-            "barrier_delta": self.barrier_delta,
-        }
+        own = {"control_weight": self.control_weight, "sight_limit": self.sight_limit}
+        return {**self._resolved.record(), **own}
 
     # ------------------------------------------------------------------ episode set-up
     def reset(self, env, seed: int | None = None) -> None:

@@ -49,17 +49,13 @@ from baselines.vo.constraints import (
     DEFAULT_SENSING_RADIUS,
     VOConstraintBuilder,
     braking_barrier,
-    check_braking_share,
-    check_flag,
     check_lookahead,
-    check_slack_urgency,
     separation_speed_cap,
     urgency_weights,
 )
 from baselines.vo.neighbors import NeighborPipeline
 from baselines.vo.settings import VOSettings
 from vo_env.noise import NoiseSpec
-from vo_env.validation import number
 
 #: A plan whose largest slack exceeds this (m/s) counts as softened (:func:`take_over_from`).
 SOFTENED_SLACK = 1e-6
@@ -357,31 +353,13 @@ class VOMPC(MPCBase):
                 raise ValueError(f"{key}=None (chosen by the filter's horizon) is the shield's; the VO-MPC "
                                  "needs a value")  # fmt: skip
         self.vo_settings = s
-        self.barrier = check_flag("barrier", s.barrier)
-        self.barrier_braking = number(
-            "barrier_braking", s.barrier_braking, minimum=0, maximum=1, open_min=True
-        )
-        self.barrier_delta = number("barrier_delta", s.barrier_delta, minimum=0, maximum=0.5, open_min=True)
+        self.barrier, self.barrier_braking, self.barrier_delta = s.barrier, s.barrier_braking, s.barrier_delta
         self._barrier_q = float(ndtri(1.0 - self.barrier_delta))
-        self.take_over_softened = check_flag("take_over_softened", s.take_over_softened)
-        self.slack_urgency = check_slack_urgency(s.slack_urgency)
-        self.braking_share = check_braking_share(s.braking_share)
-        self._builder_options = dict(
-            delta=s.delta,
-            mode=s.mode,
-            kappa_cov=s.kappa_cov,
-            time_horizon=s.time_horizon,
-            safety_margin=s.safety_margin,
-            position_uncertainty=s.position_uncertainty,
-            responsibility=s.responsibility,
-            head_on_band=s.head_on_band,
-            position_delta=s.position_delta,
-            passive_position_delta=s.passive_position_delta,
-            passive_time_horizon=s.passive_time_horizon,
-        )
-        # validate now (clear errors at construction), rebuilt with the env's noise at reset
-        probe = VOConstraintBuilder(NoiseSpec(), 0.05, **self._builder_options)
-        self.rows_per_neighbor = probe.rows_per_neighbor + int(self.barrier)
+        self.take_over_softened = s.take_over_softened
+        self.slack_urgency, self.braking_share = s.slack_urgency, s.braking_share
+        self._builder_options = s.builder_options()
+        rows = VOConstraintBuilder(NoiseSpec(), 0.05, **self._builder_options).rows_per_neighbor
+        self.rows_per_neighbor = rows + int(self.barrier)
         super().__init__(horizon=s.horizon, Q=Q, R=R, v_max=s.v_max, sensing_radius=s.sensing_radius,
                          max_neighbors=s.max_neighbors, solver=solver, tracker=s.tracker,
                          accel_psd=s.accel_psd, prediction_accel_psd=s.prediction_accel_psd,
@@ -393,16 +371,7 @@ class VOMPC(MPCBase):
             self.name = "vo-mpc-paper"
 
     def settings(self) -> dict[str, Any]:
-        return {
-            **super().settings(),
-            **self._builder_options,
-            "slack_urgency": self.slack_urgency,
-            "braking_share": self.braking_share,
-            "take_over_softened": self.take_over_softened,
-            "barrier": self.barrier,
-            "barrier_braking": self.barrier_braking,
-            "barrier_delta": self.barrier_delta,
-        }
+        return {**super().settings(), **self.vo_settings.record()}
 
     def reset(self, env, seed=None) -> None:
         super().reset(env, seed)

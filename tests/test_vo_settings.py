@@ -56,3 +56,33 @@ def test_bad_settings_are_named():
         VOMPC(barrier=None)
     with pytest.raises(ValueError, match="time_horizon=None"):
         VOMPC(VOSettings.shield().replace(barrier=False))
+
+
+@pytest.mark.parametrize(
+    ("field", "bad"),
+    [("horizon", 0), ("horizon", 2.0), ("max_neighbors", True), ("sensing_radius", 0.0),
+     ("v_max", float("nan")), ("accel_psd", -1.0), ("prediction_accel_psd", "0.1"),
+     ("quiet_accel_psd", -2.0), ("rho", 0.0), ("tracker", "kalman"), ("noise", 1.0),
+     ("neighbor_lookahead", -1.0), ("take_over_softened", 1), ("braking_share", 1.5),
+     ("barrier", "yes"), ("barrier_braking", 0.0), ("barrier_delta", 0.6), ("slack_urgency", -0.1),
+     ("delta", 1.0), ("mode", "both"), ("time_horizon", -1.0), ("passive_time_horizon", 0.0),
+     ("responsibility", 0.0), ("position_delta", 1.5)],
+)  # fmt: skip
+def test_the_settings_check_every_field_themselves(field, bad):
+    """One home for the checks: the settings refuse a bad field, whoever builds them."""
+    with pytest.raises(ValueError, match=field):
+        VOSettings(**{field: bad})
+    with pytest.raises(ValueError, match=field):
+        VOSettings.shield().replace(**{field: bad})
+
+
+def test_resolved_fills_in_what_the_shields_horizon_chooses():
+    one_step, predictive = VOSettings.shield().resolved(), VOSettings.shield().replace(horizon=10).resolved()
+    assert (one_step.barrier, one_step.time_horizon) == (True, SHIELD_TIME_HORIZON)
+    assert (predictive.barrier, predictive.time_horizon) == (False, VOSettings.planner().time_horizon)
+    assert VOSettings(rho=None).resolved().rho > 0
+    with pytest.raises(ValueError, match="one-step"):
+        VOSettings.shield().replace(horizon=10, barrier=True).resolved()
+    assert VOSettings(braking_share=1).braking_share == 1.0 and isinstance(
+        VOSettings(braking_share=1).braking_share, float
+    )

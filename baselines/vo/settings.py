@@ -14,8 +14,11 @@ preset          for
 
 ``VOMPC(settings, **options)`` and ``VOShield(settings, **options)`` take a preset (default
 their own) with any field overridden by name, so ``VOShield(horizon=10)`` and
-``VOShield(VOSettings.shield().replace(horizon=10))`` are the same filter. The evidence behind
-the defaults is in docs/results.md s.14.
+``VOShield(VOSettings.shield().replace(horizon=10))`` are the same filter. The settings check
+every field when made (a ValueError names a wrong one), give the cone builder its options
+(:meth:`VOSettings.builder_options`) and the policies their ``settings()`` record
+(:meth:`VOSettings.record`), so neither the planner nor the shield repeats any of it. The
+evidence behind the defaults is in docs/results.md s.14.
 """
 
 from __future__ import annotations
@@ -25,6 +28,7 @@ from typing import Any
 
 from baselines.estimation import DEFAULT_ACCEL_PSD
 from baselines.mpc_qp import DEFAULT_RHO
+from baselines.tracking import TRACKER_KINDS, optional_psd, tracker_settings
 from baselines.vo.constraints import (
     DEFAULT_BARRIER_BRAKING,
     DEFAULT_BARRIER_DELTA,
@@ -38,8 +42,14 @@ from baselines.vo.constraints import (
     DEFAULT_SENSING_RADIUS,
     DEFAULT_SLACK_URGENCY,
     DEFAULT_TIME_HORIZON,
+    VOConstraintBuilder,
+    check_braking_share,
+    check_flag,
+    check_lookahead,
+    check_slack_urgency,
 )
 from vo_env.noise import NoiseSpec
+from vo_env.validation import choice, integer, number, positive
 
 #: The shield's speed-and-separation share of the input bound (the VO-MPC's is 0.5). Two agents
 #: closing head-on at the cap, both braking at 90% of the bound, stop within the gap when
@@ -119,6 +129,90 @@ class VOSettings:
     horizon: int = 25
     v_max: float = 10.0
     rho: float | None = None
+
+    def __post_init__(self) -> None:
+        """Check every field (ValueError naming a wrong one); numbers are kept as floats."""
+        keep = object.__setattr__
+        for name in ("horizon", "max_neighbors"):
+            keep(self, name, integer(name, getattr(self, name), minimum=1))
+        for name in ("sensing_radius", "v_max"):
+            keep(self, name, positive(name, getattr(self, name)))
+        for name in ("accel_psd", "prediction_accel_psd"):
+            keep(self, name, number(name, getattr(self, name), minimum=0))
+        for name in ("quiet_accel_psd", "passive_accel_psd"):
+            keep(self, name, optional_psd(name, getattr(self, name)))
+        if self.rho is not None:
+            keep(self, "rho", positive("rho", self.rho))
+        choice("tracker", self.tracker, TRACKER_KINDS)
+        if self.noise is not None and not isinstance(self.noise, NoiseSpec):
+            raise ValueError(f"noise must be a NoiseSpec or None, got {self.noise!r}")
+        keep(self, "neighbor_lookahead", check_lookahead(self.neighbor_lookahead))
+        keep(self, "take_over_softened", check_flag("take_over_softened", self.take_over_softened))
+        keep(self, "braking_share", check_braking_share(self.braking_share))
+        keep(self, "slack_urgency", check_slack_urgency(self.slack_urgency))
+        if self.barrier is not None:
+            keep(self, "barrier", check_flag("barrier", self.barrier))
+        keep(self, "barrier_braking", number("barrier_braking", self.barrier_braking, minimum=0, maximum=1,
+                                             open_min=True))  # fmt: skip
+        keep(self, "barrier_delta", number("barrier_delta", self.barrier_delta, minimum=0, maximum=0.5,
+                                           open_min=True))  # fmt: skip
+        probe = self.builder_options(self.time_horizon if self.time_horizon is not None else float("inf"))
+        VOConstraintBuilder(NoiseSpec(), 0.05, **probe)  # the cone options, checked where they are used
+
+    def resolved(self) -> VOSettings:
+        """These settings with the shield's None fields given the values its horizon chooses:
+        ``barrier`` on for one step, ``time_horizon`` 1 s one-step and 0.5 s predictive, ``rho``
+        the QP's default. ValueError if the barrier is asked of a predictive filter."""
+        one_step = self.horizon == 1
+        barrier = one_step if self.barrier is None else self.barrier
+        if barrier and not one_step:
+            raise ValueError("barrier=True needs the one-step filter (horizon=1)")
+        time_horizon = self.time_horizon
+        if time_horizon is None:
+            time_horizon = SHIELD_TIME_HORIZON if one_step else PREDICTIVE_TIME_HORIZON
+        rho = DEFAULT_RHO if self.rho is None else self.rho
+        return replace(self, barrier=barrier, time_horizon=time_horizon, rho=rho)
+
+    def builder_options(self, time_horizon: float | None = None) -> dict[str, Any]:
+        """The keyword arguments of :class:`~baselines.vo.constraints.VOConstraintBuilder`
+        (``time_horizon``: the cones' truncation, s; default the field's)."""
+        return dict(
+            delta=self.delta,
+            mode=self.mode,
+            kappa_cov=self.kappa_cov,
+            time_horizon=self.time_horizon if time_horizon is None else time_horizon,
+            safety_margin=self.safety_margin,
+            position_uncertainty=self.position_uncertainty,
+            responsibility=self.responsibility,
+            head_on_band=self.head_on_band,
+            position_delta=self.position_delta,
+            passive_position_delta=self.passive_position_delta,
+            passive_time_horizon=self.passive_time_horizon,
+        )
+
+    def record(self) -> dict[str, Any]:
+        """Every field as ``Policy.settings()`` reports it (JSON-able; the noise by its repr, the
+        tracker's IMM switch probability beside its psd)."""
+        return {
+            **self.builder_options(),
+            "horizon": self.horizon,
+            "sensing_radius": self.sensing_radius,
+            "max_neighbors": self.max_neighbors,
+            "neighbor_lookahead": self.neighbor_lookahead,
+            "take_over_softened": self.take_over_softened,
+            "noise": None if self.noise is None else repr(self.noise),
+            "tracker": self.tracker,
+            "accel_psd": self.accel_psd,
+            "prediction_accel_psd": self.prediction_accel_psd,
+            **tracker_settings(self.quiet_accel_psd, self.passive_accel_psd),
+            "braking_share": self.braking_share,
+            "barrier": self.barrier,
+            "barrier_braking": self.barrier_braking,
+            "barrier_delta": self.barrier_delta,
+            "slack_urgency": self.slack_urgency,
+            "rho": self.rho,
+            "v_max": self.v_max,
+        }
 
     @classmethod
     def planner(cls) -> VOSettings:
