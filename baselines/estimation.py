@@ -57,6 +57,7 @@ from typing import Protocol, runtime_checkable
 import numpy as np
 
 from vo_env.noise import NoiseSpec
+from vo_env.validation import integer
 
 __all__ = [
     "DEFAULT_ACCEL_PSD",
@@ -220,8 +221,7 @@ class _CVTrackerBase:
         accel_psd = float(accel_psd)
         if not np.isfinite(accel_psd) or accel_psd < 0:
             raise ValueError(f"accel_psd must be a finite number >= 0, got {accel_psd!r}")
-        if isinstance(max_missed, bool) or int(max_missed) != max_missed or max_missed < 0:
-            raise ValueError(f"max_missed must be an integer >= 0, got {max_missed!r}")
+        max_missed = integer("max_missed", max_missed, minimum=0)
         if not isinstance(noise, NoiseSpec):
             raise TypeError(f"noise must be a vo_env.noise.NoiseSpec, got {type(noise).__name__}")
         self.dt = dt
@@ -300,9 +300,7 @@ class _CVTrackerBase:
             (K, H+1, 4) means ``F^k x`` and (K, H+1, 4, 4) covariances ``F^k P F^k' + Q_k``,
             k = 0..H (step 0 is the input).
         """
-        if isinstance(horizon, bool) or int(horizon) != horizon or horizon < 0:
-            raise ValueError(f"horizon must be an integer >= 0, got {horizon!r}")
-        horizon = int(horizon)
+        horizon = integer("horizon", horizon, minimum=0)
         means = np.asarray(means, dtype=float)
         covs = np.asarray(covs, dtype=float)
         if means.ndim != 2 or means.shape[1] != 4:

@@ -57,7 +57,6 @@ naming the offending field before any solver is called.
 from __future__ import annotations
 
 import math
-import numbers
 import time
 import warnings
 from dataclasses import dataclass
@@ -65,6 +64,8 @@ from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 import scipy.sparse as sp
+
+from vo_env.validation import integer, number
 
 try:  # the fast path's solver (a core dependency); checked where a planner is built
     import daqp
@@ -299,9 +300,7 @@ def _place_in_blocks(block: np.ndarray, counts: np.ndarray, capacity: int) -> np
 
 
 def _count(value: Any, name: str, minimum: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < minimum:
-        raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
-    return int(value)
+    return integer(name, value, minimum=minimum)
 
 
 def _prediction(a: np.ndarray, b: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
@@ -420,9 +419,7 @@ class _TrackingQPBase:
             raise ValueError(f"G must have shape (C, {nx}), got {g.shape}")
         c = g.shape[0]
         m = data.n_rows
-        if isinstance(m, bool) or not isinstance(m, numbers.Integral):
-            raise ValueError(f"n_rows must be an integer, got {m!r}")
-        m = int(m)
+        m = integer("n_rows", m)
         if not 0 <= m <= min(c, self.max_rows):
             raise ValueError(f"n_rows must lie in 0..min(len(G)={c}, max_rows={self.max_rows})")
         h = np.asarray(data.h, dtype=float)
@@ -449,11 +446,7 @@ class _TrackingQPBase:
                 raise ValueError("u_warm must be finite")
         v_cap = data.v_cap
         if v_cap is not None:
-            if isinstance(v_cap, bool) or not isinstance(v_cap, numbers.Real):
-                raise ValueError(f"v_cap must be a number of m/s (>= 0) or None, got {v_cap!r}")
-            v_cap = float(v_cap)
-            if not (np.isfinite(v_cap) and v_cap >= 0.0):
-                raise ValueError(f"v_cap must be a finite number >= 0 m/s, got {v_cap!r}")
+            v_cap = number("v_cap", v_cap, minimum=0, unit="m/s")
         return _Checked(x0, xref, g, h, step, slack, u_warm, v_cap)
 
     # ------------------------------------------------------------------ helpers

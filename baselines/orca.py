@@ -50,6 +50,7 @@ import time
 import numpy as np
 
 from baselines.policy import Policy
+from vo_env.validation import integer
 
 try:
     import pyrvo
@@ -166,9 +167,7 @@ class ORCAPolicy(Policy):
                 raise ValueError(f"{key} must be a finite number > 0, got {value!r}")
         if max_speed is not None and (not np.isfinite(max_speed) or max_speed <= 0):
             raise ValueError(f"max_speed must be None or a finite number > 0, got {max_speed!r}")
-        integer = isinstance(max_neighbors, (int, np.integer)) and not isinstance(max_neighbors, bool)
-        if not integer or max_neighbors < 0:
-            raise ValueError(f"max_neighbors must be an integer >= 0, got {max_neighbors!r}")
+        integer("max_neighbors", max_neighbors, minimum=0)
         if not np.isfinite(radius_margin) or radius_margin < 0:
             raise ValueError(f"radius_margin must be a finite number >= 0, got {radius_margin!r}")
         if not np.isfinite(k_p) or k_p < 0:

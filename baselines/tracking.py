@@ -2,11 +2,10 @@
 
 from __future__ import annotations
 
-import numpy as np
-
 from baselines.estimation import ActivitySplitTracker, BatchTeamTracker, FilterpyTeamTracker
 from baselines.imm import DEFAULT_SWITCH_PROB, FilterpyIMMTeamTracker, IMMTeamTracker
 from vo_env.noise import NoiseSpec
+from vo_env.validation import number
 
 __all__ = ["TRACKER_KINDS", "make_team_tracker", "optional_psd", "tracker_settings"]
 
@@ -15,12 +14,7 @@ TRACKER_KINDS = ("batch", "filterpy")
 
 def optional_psd(name: str, value: float | None) -> float | None:
     """``value`` as a float, or None; ValueError naming ``name`` unless finite and >= 0."""
-    if value is None:
-        return None
-    number = isinstance(value, (int, float, np.floating, np.integer)) and not isinstance(value, bool)
-    if not number or not (np.isfinite(value) and value >= 0):
-        raise ValueError(f"{name} must be a number >= 0 or None, got {value!r}")
-    return float(value)
+    return None if value is None else number(name, value, minimum=0, unit="m^2/s^3")
 
 
 def tracker_settings(quiet_accel_psd: float | None, passive_accel_psd: float | None) -> dict:

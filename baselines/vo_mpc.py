@@ -56,6 +56,7 @@ from baselines.vo.constraints import (
 from baselines.vo.neighbors import NeighborPipeline
 from baselines.vo.settings import VOSettings
 from vo_env.noise import NoiseSpec
+from vo_env.validation import integer, positive
 
 #: A plan whose largest slack exceeds this (m/s) counts as softened (:func:`take_over_from`).
 SOFTENED_SLACK = 1e-6
@@ -127,21 +128,18 @@ class MPCBase(Policy):
         self.neighbor_lookahead = check_lookahead(neighbor_lookahead)
         self.quiet_accel_psd = optional_psd("quiet_accel_psd", quiet_accel_psd)
         self.passive_accel_psd = optional_psd("passive_accel_psd", passive_accel_psd)
-        if isinstance(separate_slack_steps, bool) or not isinstance(separate_slack_steps, (int, np.integer)) \
-                or separate_slack_steps < 0:  # fmt: skip
-            raise ValueError(f"separate_slack_steps must be an integer >= 0, got {separate_slack_steps!r}")
+        separate_slack_steps = integer("separate_slack_steps", separate_slack_steps, minimum=0)
         if solver not in ("dense", "cvxpy"):
             raise ValueError(f"solver must be 'dense' or 'cvxpy', got {solver!r}")
         for module in ("daqp",) if solver == "dense" else ("cvxpy", "clarabel"):
             require_solver(module, f"the VO-MPC (solver={solver!r})")
         if tracker not in TRACKER_KINDS:
             raise ValueError(f"tracker must be one of {TRACKER_KINDS}, got {tracker!r}")
-        for name, value in (("horizon", horizon), ("max_neighbors", max_neighbors)):
-            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
-                raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
-        for name, value in (("sensing_radius", sensing_radius), ("v_max", v_max)):
-            if not np.isfinite(value) or value <= 0:
-                raise ValueError(f"{name} must be a positive number, got {value!r}")
+        horizon, max_neighbors = (
+            integer("horizon", horizon, minimum=1),
+            integer("max_neighbors", max_neighbors, minimum=1),
+        )
+        sensing_radius, v_max = positive("sensing_radius", sensing_radius), positive("v_max", v_max)
         self.horizon = int(horizon)
         self.separate_slack_steps = min(int(separate_slack_steps), self.horizon - 1)
         self.Q, self.R, self.v_max = Q, R, float(v_max)

@@ -94,7 +94,7 @@ def test_options_fix_parts_of_the_scene():
     ({"layout": "spiral"}, "layout must be one of"),
     ({"n_agents": 1}, "n_agents must be an integer >= 2"),
     ({"movers": True}, "movers must be an integer >= 0"),
-    ({"speed": -1.0}, "speed must be a positive number"),
+    ({"speed": -1.0}, "speed must be a finite number > 0"),
     ({"radius": 1.5}, "leaves no braking room"),
     ({"n_agents": 2, "statics": 60, "max_tries": 5}, "no feasible scene in 5 draws"),
 ])  # fmt: skip

@@ -52,6 +52,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from vo_env.scenarios import DEFAULT_DT, Scenario
+from vo_env.validation import integer, positive
 
 __all__ = ["LAYOUTS", "STRESS_VERSION", "StressRanges", "stress", "stress_limits"]
 
@@ -138,9 +139,8 @@ def stress(
     if layout is not None and layout not in LAYOUTS:
         raise ValueError(f"stress: layout must be one of {LAYOUTS}, got {layout!r}")
     for name, value in (("speed", speed), ("radius", radius)):
-        number = isinstance(value, (int, float)) and not isinstance(value, bool)
-        if value is not None and not (number and math.isfinite(value) and value > 0):
-            raise ValueError(f"stress: {name} must be a positive number, got {value!r}")
+        if value is not None:
+            positive(f"stress: {name}", value)
     if radius is not None and SENSING_RADIUS - 2 * radius - 0.3 <= 0:
         raise ValueError(f"stress: radius {radius} m leaves no braking room within the {SENSING_RADIUS} m "
                          "sensing radius (rule 3); use a radius below 1.35 m")  # fmt: skip
@@ -411,6 +411,4 @@ def _unit(v: np.ndarray) -> np.ndarray:
 
 
 def _count(name: str, value, minimum: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < minimum:
-        raise ValueError(f"stress: {name} must be an integer >= {minimum}, got {value!r}")
-    return int(value)
+    return integer(f"stress: {name}", value, minimum=minimum)

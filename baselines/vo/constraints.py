@@ -29,6 +29,7 @@ from baselines.vo.geometry import (
     truncated_half_plane,
 )
 from vo_env.noise import NoiseSpec
+from vo_env.validation import flag, number
 
 MODES = ("one-sided", "paper")
 KAPPA_COVS = ("relative", "paper")
@@ -187,10 +188,7 @@ def gather_neighbors(
 
 def check_lookahead(value: float) -> float:
     """The neighbour-ranking look-ahead in s (finite, >= 0); ValueError naming it otherwise."""
-    number = isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, bool)
-    if not number or not np.isfinite(value) or value < 0:
-        raise ValueError(f"neighbor_lookahead must be a finite number of seconds >= 0, got {value!r}")
-    return float(value)
+    return number("neighbor_lookahead", value, minimum=0, unit="s")
 
 
 def take_over_from(nb: NeighborSet, softened: np.ndarray) -> None:
@@ -206,24 +204,17 @@ def take_over_from(nb: NeighborSet, softened: np.ndarray) -> None:
 
 def check_flag(name: str, value: Any) -> bool:
     """A True/False option of the VO-MPC or the shield (``ValueError`` naming it otherwise)."""
-    if not isinstance(value, (bool, np.bool_)):
-        raise ValueError(f"{name} must be True or False, got {value!r}")
-    return bool(value)
+    return flag(name, value)
 
 
 def check_braking_share(value: float) -> float:
     """``braking_share`` of the VO-MPC and the shield: a number in [0, 1] (0: no speed cap)."""
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)) \
-            or not (np.isfinite(value) and 0 <= value <= 1):  # fmt: skip
-        raise ValueError(f"braking_share must be a number in [0, 1], got {value!r}")
-    return float(value)
+    return number("braking_share", value, minimum=0, maximum=1)
 
 
 def check_slack_urgency(value: float) -> float:
     """``slack_urgency`` of the VO-MPC and the shield: a number of metres >= 0 (0: equal weights)."""
-    if not np.isfinite(value) or value < 0:
-        raise ValueError(f"slack_urgency must be a number >= 0 m, got {value!r}")
-    return float(value)
+    return number("slack_urgency", value, minimum=0, unit="m")
 
 
 def urgency_weights(host_pos: np.ndarray, radius: np.ndarray, nb: NeighborSet, urgency: float) -> np.ndarray:

@@ -31,7 +31,6 @@ import json
 import math
 import multiprocessing as mp
 import os
-import platform
 import re
 import statistics
 import sys
@@ -46,7 +45,7 @@ from typing import Any
 import numpy as np
 
 from agents.sb3_policy import TRUST_FLAG_HELP, trust_all_models
-from baselines.lab.provenance import cpu_model, daqp_build
+from baselines.lab.provenance import machine_info, usable_cores
 from baselines.policy import Policy
 from vo_env import validation as check
 from vo_env.files import atomic_write_json
@@ -114,40 +113,6 @@ def benchmark(name: str, help: str, *args: Arg):
 
 # ----------------------------------------------------------------------------------------
 # Machine information
-
-
-def usable_cores() -> int | None:
-    """CPU cores this process may run on (its affinity mask on Linux, else all of them)."""
-    try:
-        return len(os.sched_getaffinity(0))
-    except AttributeError:  # not on Linux
-        return os.cpu_count()
-
-
-def machine_info() -> dict[str, Any]:
-    info: dict[str, Any] = {
-        "cpu": cpu_model(),
-        "cores": os.cpu_count(),
-        "cores_usable": usable_cores(),
-        "platform": platform.platform(),
-        "python": platform.python_version(),
-        "numpy": np.__version__,
-    }
-    for module in ("scipy", "pettingzoo", "mpe2"):
-        info[module] = _version(module)
-    info["vo_env"] = _version("vo_env")
-    info["daqp"] = _version("daqp")
-    info["daqp_build"] = daqp_build()
-    return info
-
-
-def _version(module: str) -> str | None:
-    try:
-        from importlib.metadata import version
-
-        return version("vo-env" if module == "vo_env" else module)
-    except Exception:
-        return None
 
 
 def header(name: str, date: str, machine: dict[str, Any]) -> str:

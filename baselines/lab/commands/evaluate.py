@@ -20,14 +20,13 @@ Every bad flag value is an ``error:`` line and exit status 2 before anything run
 from __future__ import annotations
 
 import argparse
-import platform
 import sys
 import time
-from datetime import datetime, timezone
 from pathlib import Path
 
 from agents.sb3_policy import PICKLE_WARNING, TRUST_FLAG_HELP, trust_all_models
 from baselines.lab.evaluation import EvalSpec, evaluate, scene_options, summarize
+from baselines.lab.provenance import machine_info
 from baselines.lab.ray_backend import check_ray_address
 from baselines.lab.registry import policy_names
 from vo_env import validation as check
@@ -163,9 +162,7 @@ def main(argv=None) -> int:
                 "policy": args.policy, "env_options": spec.env_options,
                 "policy_options": spec.policy_options, "episodes": args.episodes,
                 "seed": args.seed, "workers": args.workers, "backend": args.backend,
-                "machine": f"{platform.machine()} {platform.processor() or ''}".strip(),
-                "python": platform.python_version(),
-                "date": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+                "machine": machine_info(),
             },
         })  # fmt: skip
         print(f"wrote {args.json}")

@@ -48,14 +48,11 @@ import argparse
 import json
 import math
 import os
-import platform
 import shlex
-import subprocess
 import sys
 import textwrap
 import time
 from dataclasses import dataclass, field
-from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any
 
@@ -67,7 +64,7 @@ from agents.sb3_policy import PICKLE_WARNING, TRUST_FLAG_HELP, trust_all_models
 from baselines.lab import plotting
 from baselines.lab.evaluation import EvalSpec, one_blas_thread, run_episode, summarize, wilson_interval
 from baselines.lab.experiments import Cell, CellMismatchError, CellStore, ResultsFileError, canonical
-from baselines.lab.provenance import cpu_model
+from baselines.lab.provenance import load_average, machine_info
 from baselines.vo import geometry
 from vo_env import validation as check
 from vo_env.catalogue import named_scenes
@@ -367,7 +364,7 @@ def time_episode(spec: EvalSpec, seed: int) -> dict[str, Any]:
         "live": live,
         "success": bool(metrics["success"]),
         "min_distance": metrics["min_distance"],
-        "load_average": list(os.getloadavg()) if hasattr(os, "getloadavg") else None,
+        "load_average": load_average(),
     }
 
 
@@ -502,42 +499,6 @@ def _md_table(header: list[str], rows: list[list[str]]) -> str:
 
 def _image(path: Path, out: Path, alt: str) -> str:
     return f"![{alt}]({path.relative_to(out).as_posix()})"
-
-
-def machine_info() -> dict[str, Any]:
-    cpu = cpu_model()
-    commit = "unknown"
-    try:
-        res = subprocess.run(
-            ["git", "rev-parse", "--short", "HEAD"],
-            capture_output=True,
-            text=True,
-            timeout=10,
-            check=False,
-        )
-        if res.returncode == 0:
-            commit = res.stdout.strip()
-            dirty = subprocess.run(
-                ["git", "status", "--porcelain", "--untracked-files=no"],
-                capture_output=True,
-                text=True,
-                timeout=10,
-                check=False,
-            )
-            if dirty.returncode == 0 and dirty.stdout.strip():
-                commit += " (with uncommitted changes)"
-    except (OSError, subprocess.SubprocessError):
-        pass
-    return {
-        "date": datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M:%S UTC"),
-        "cpu": cpu,
-        "cores": os.cpu_count(),
-        "load_average": [round(x, 2) for x in os.getloadavg()] if hasattr(os, "getloadavg") else None,
-        "python": platform.python_version(),
-        "numpy": np.__version__,
-        "platform": platform.platform(),
-        "git": commit,
-    }
 
 
 def _figure(ncols: int = 1, size=(6.0, 4.0)):

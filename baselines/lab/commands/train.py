@@ -38,7 +38,6 @@ import argparse
 import dataclasses
 import functools
 import importlib.util
-import platform
 import sys
 import time
 import types
@@ -62,6 +61,7 @@ from agents.sb3_policy import ADAPTER_ATTR, trust_model_file
 from agents.vec_env import MultiAgentVecEnv
 from agents.wrappers import ObsScales, ScaleActions, ScaleObservations, observation_scale
 from baselines.lab.evaluation import EvalSpec, evaluate, summarize
+from baselines.lab.provenance import machine_info, package_version
 from vo_env import validation as check
 from vo_env.files import atomic_write_json
 
@@ -535,17 +535,13 @@ def train(args: Args, env_wrapper: EnvWrapper | None = None) -> dict[str, Any]:
         "final_eval": final,
         "final_eval_seeds": [args.eval_seed, args.eval_seed + args.eval_episodes - 1],
         "evals": evaluator.history,
-        "versions": {"python": platform.python_version(), "torch": torch.__version__,
-                     "stable_baselines3": _version("stable_baselines3"), "vo_env": vo_env.__version__},
+        "machine": machine_info(),
+        "versions": {"torch": torch.__version__, "stable_baselines3": package_version("stable-baselines3")},
     }  # fmt: skip
     atomic_write_json(out / "train.json", record)
     print(f"saved {out / 'model.zip'} and {out / 'train.json'} ({train_time:.0f} s, "
           f"{record['agent_steps_per_s']:.0f} agent-steps/s)")  # fmt: skip
     return record
-
-
-def _version(module: str) -> str:
-    return getattr(__import__(module), "__version__", "?")
 
 
 def main(argv: list[str] | None = None) -> int:
