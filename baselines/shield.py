@@ -34,7 +34,7 @@ Reciprocal share (``responsibility < 1``, default 0.5 as in the VO-MPC)
     Evidence: docs/results.md s.14.
 
 Predictive filter (``horizon=M > 1``)
-    The first input is free and the rest are planned: :class:`~baselines.mpc_qp.DenseTrackingQP`
+    The first input is free and the rest are planned: :class:`~baselines.qp.mpc_qp.DenseTrackingQP`
     over M steps, cost ``sum_k |v_k - v_prop|^2 + control_weight |u_k|^2`` with
     ``v_prop = v0 + dt u_prop`` (the proposal's one-step velocity, held), subject to the VO rows
     at steps 1..M. The host prediction that fixes the normals is the previous filtered plan
@@ -92,7 +92,8 @@ from pettingzoo import ParallelEnv
 from pettingzoo.utils.wrappers import BaseParallelWrapper
 from scipy.special import ndtri
 
-from baselines.mpc_qp import (
+from baselines.policy import Policy
+from baselines.qp.mpc_qp import (
     CAP_BRAKING,
     DEFAULT_RHO,
     DenseTrackingQP,
@@ -100,7 +101,6 @@ from baselines.mpc_qp import (
     require_solver,
     speed_cap_bounds,
 )
-from baselines.policy import Policy
 from baselines.vo.constraints import (
     VOConstraintBuilder,
     braking_barrier_rows,

@@ -40,10 +40,10 @@ from typing import Any
 import numpy as np
 from scipy.special import ndtri
 
-from baselines.estimation import DEFAULT_ACCEL_PSD
-from baselines.mpc_qp import CvxpyTrackingQP, DenseTrackingQP, QPData, require_solver
+from baselines.estimation.kalman import DEFAULT_ACCEL_PSD
+from baselines.estimation.tracking import TRACKER_KINDS, optional_psd, tracker_settings
 from baselines.policy import Policy
-from baselines.tracking import TRACKER_KINDS, optional_psd, tracker_settings
+from baselines.qp.mpc_qp import CvxpyTrackingQP, DenseTrackingQP, QPData, require_solver
 from baselines.vo.constraints import (
     DEFAULT_MAX_NEIGHBORS,
     DEFAULT_SENSING_RADIUS,
@@ -83,10 +83,10 @@ class MPCBase(Policy):
         solver: ``"dense"`` (condensed QP + DAQP, default) or ``"cvxpy"`` (CVXPY + Clarabel).
         tracker: ``"batch"`` (vectorised KF, default) or ``"filterpy"`` (one filterpy KF each).
         accel_psd: the Kalman filters' unknown-acceleration spectral density, m^2/s^3
-            (default 25: the env's 5 m/s^2 bound; see :mod:`baselines.estimation`).
+            (default 25: the env's 5 m/s^2 bound; see :mod:`baselines.estimation.kalman`).
         prediction_accel_psd: the same for the open-loop horizon prediction of neighbours.
         quiet_accel_psd: if set (e.g. 1), each neighbour is tracked by an IMM of a quiet CV
-            model (this psd) and the manoeuvring one (``accel_psd``), :mod:`baselines.imm`;
+            model (this psd) and the manoeuvring one (``accel_psd``), :mod:`baselines.estimation.imm`;
             None (default): one manoeuvring filter. The IMM gets agents home where hovering
             neighbours block goals, but trusts its quiet model in dense crowds where manoeuvres
             hide in the measurement noise (docs/results.md s.14).

@@ -7,7 +7,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from baselines.estimation import (
+from baselines.estimation.kalman import (
     MEASUREMENT_FLOOR,
     ActivitySplitTracker,
     BatchTeamTracker,

@@ -8,9 +8,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from test_estimation import assert_same_tracks  # tests/ is on sys.path (pytest's rootdir import)
 
-from baselines.estimation import ActivitySplitTracker, BatchTeamTracker, FilterpyTeamTracker
-from baselines.imm import FilterpyIMMTeamTracker, IMMTeamTracker, switch_matrix
-from baselines.tracking import make_team_tracker, optional_psd, tracker_settings
+from baselines.estimation.imm import FilterpyIMMTeamTracker, IMMTeamTracker, switch_matrix
+from baselines.estimation.kalman import ActivitySplitTracker, BatchTeamTracker, FilterpyTeamTracker
+from baselines.estimation.tracking import make_team_tracker, optional_psd, tracker_settings
 from vo_env.noise import NoiseSpec
 
 DT = 0.05

@@ -1,4 +1,4 @@
-"""Tests of the tracking QP (baselines/mpc_qp.py): the dense DAQP path against the CVXPY reference.
+"""Tests of the tracking QP (baselines/qp/mpc_qp.py): the dense DAQP path against the CVXPY reference.
 
 Random problems are built around a known feasible trajectory (random bounded inputs), with rows
 placed strictly between the unconstrained optimum and that trajectory, so every row family is
@@ -13,8 +13,8 @@ import cvxpy as cp
 import numpy as np
 import pytest
 
-import baselines.mpc_qp as mq
-from baselines.mpc_qp import (
+import baselines.qp.mpc_qp as mq
+from baselines.qp.mpc_qp import (
     CvxpyTrackingQP,
     DenseTrackingQP,
     QPData,

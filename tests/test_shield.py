@@ -14,7 +14,7 @@ from pettingzoo.test import parallel_api_test
 from scipy.optimize import linprog
 
 import vo_env
-from baselines.estimation import cv_horizon, cv_process_noise, measurement_noise
+from baselines.estimation.kalman import cv_horizon, cv_process_noise, measurement_noise
 from baselines.goal import GoalTracking
 from baselines.lab.evaluation import run_episode
 from baselines.lab.registry import make_policy

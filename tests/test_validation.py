@@ -387,7 +387,7 @@ def test_shield_errors_name_the_agent_and_the_problem():
 # ------------------------------------------------------------------------------ the VO-MPC
 def test_the_vo_mpc_falls_back_on_a_success_with_garbage_inputs(monkeypatch):
     from baselines.lab.registry import make_policy
-    from baselines.mpc_qp import QPSolution
+    from baselines.qp.mpc_qp import QPSolution
     from baselines.vo_mpc import UNUSABLE_STATUS, usable_solution
 
     env = vo_env.parallel_env("paper1")

@@ -11,7 +11,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import vo_env
-from baselines.estimation import cv_horizon, cv_process_noise
+from baselines.estimation.kalman import cv_horizon, cv_process_noise
 from baselines.lab.registry import make_policy
 from baselines.vo.constraints import NeighborSet, gather_neighbors, separation_speed_cap
 from vo_env.noise import NoiseSpec

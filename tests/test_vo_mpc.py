@@ -8,7 +8,7 @@ import pytest
 import vo_env
 from baselines.lab.evaluation import run_episode
 from baselines.lab.registry import make_policy
-from baselines.mpc_qp import QPSolution
+from baselines.qp.mpc_qp import QPSolution
 from vo_env.scenarios import circle
 
 

@@ -13,8 +13,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from baselines.estimation import cv_horizon, cv_process_noise
-from baselines.tracking import make_team_tracker
+from baselines.estimation.kalman import cv_horizon, cv_process_noise
+from baselines.estimation.tracking import make_team_tracker
 from baselines.vo.constraints import NeighborSet, feed_tracker, gather_neighbors, take_over_from
 from vo_env.noise import NoiseSpec
 
@@ -27,7 +27,7 @@ class NeighborPipeline:
         max_neighbors: K, slots per host.
         neighbor_lookahead: s; rank by the closest approach within this time (0: nearest now).
         tracker, accel_psd, quiet_accel_psd, passive_accel_psd: the Kalman filters
-            (:func:`~baselines.tracking.make_team_tracker`).
+            (:func:`~baselines.estimation.tracking.make_team_tracker`).
         prediction_accel_psd: m^2/s^3, the open-loop horizon prediction's density.
         take_over_softened: toward neighbours flagged by :meth:`remember_softened` on the
             previous step, take the full correction.

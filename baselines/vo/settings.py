@@ -26,9 +26,9 @@ from __future__ import annotations
 from dataclasses import dataclass, fields, replace
 from typing import Any
 
-from baselines.estimation import DEFAULT_ACCEL_PSD
-from baselines.mpc_qp import DEFAULT_RHO
-from baselines.tracking import TRACKER_KINDS, optional_psd, tracker_settings
+from baselines.estimation.kalman import DEFAULT_ACCEL_PSD
+from baselines.estimation.tracking import TRACKER_KINDS, optional_psd, tracker_settings
+from baselines.qp.mpc_qp import DEFAULT_RHO
 from baselines.vo.constraints import (
     DEFAULT_BARRIER_BRAKING,
     DEFAULT_BARRIER_DELTA,

@@ -2,8 +2,8 @@
 
 from __future__ import annotations
 
-from baselines.estimation import ActivitySplitTracker, BatchTeamTracker, FilterpyTeamTracker
-from baselines.imm import DEFAULT_SWITCH_PROB, FilterpyIMMTeamTracker, IMMTeamTracker
+from baselines.estimation.imm import DEFAULT_SWITCH_PROB, FilterpyIMMTeamTracker, IMMTeamTracker
+from baselines.estimation.kalman import ActivitySplitTracker, BatchTeamTracker, FilterpyTeamTracker
 from vo_env.noise import NoiseSpec
 from vo_env.validation import number
 
@@ -41,7 +41,7 @@ def make_team_tracker(
         dt: step, s. noise: the planner's noise model.
         accel_psd: unknown-acceleration density of manoeuvring neighbours, m^2/s^3.
         quiet_accel_psd: if set, an IMM of a quiet model (this density) and the manoeuvring one
-            (:mod:`baselines.imm`); else one CV filter per neighbour.
+            (:mod:`baselines.estimation.imm`); else one CV filter per neighbour.
         passive_accel_psd: if set, neighbours flagged inactive (finished agents, movers) are
             tracked by a separate single-model filter with this density
             (:class:`~baselines.estimation.ActivitySplitTracker`).

@@ -34,7 +34,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from baselines.estimation import (
+from baselines.estimation.kalman import (
     DEFAULT_MAX_MISSED,
     BatchTeamTracker,
     FilterpyTeamTracker,
