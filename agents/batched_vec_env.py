@@ -31,6 +31,7 @@ import gymnasium
 import numpy as np
 from stable_baselines3.common.vec_env.base_vec_env import VecEnvIndices, VecEnvObs, VecEnvStepReturn
 
+from agents.features import ObservationEncoder
 from agents.vec_env import AgentSlotVecEnv
 from agents.wrappers import checked_scale
 from vo_env.batched import BatchedEnv
@@ -44,14 +45,26 @@ class BatchedVecEnv(AgentSlotVecEnv):
         obs_scale: optional (D,) positive divisor of every observation (physical scales, as
             :func:`agents.wrappers.observation_scale`).
         action_scale: physical action = ``action_scale`` * policy action (m/s^2 per unit).
+        encoder: instead of ``obs_scale``, any :class:`~agents.features.ObservationEncoder`.
     """
 
     def __init__(
-        self, env: BatchedEnv, obs_scale: np.ndarray | None = None, action_scale: float = 1.0
+        self,
+        env: BatchedEnv,
+        obs_scale: np.ndarray | None = None,
+        action_scale: float = 1.0,
+        encoder: ObservationEncoder | None = None,
     ) -> None:
         self.env = env
         dim = env.single_observation_space.shape[0]
-        self.obs_scale = None if obs_scale is None else checked_scale("obs_scale", obs_scale, dim)
+        if encoder is not None and obs_scale is not None:
+            raise ValueError("give BatchedVecEnv an obs_scale or an encoder, not both")
+        if obs_scale is not None:
+            encoder = ObservationEncoder(dim, scale=checked_scale("obs_scale", obs_scale, dim))
+        if encoder is not None and encoder.dim != dim:
+            raise ValueError(f"the encoder is for observations of size {encoder.dim}, the env gives {dim}")
+        self.encoder = encoder
+        self.obs_scale = None if encoder is None else encoder.scale
         if not (np.isfinite(action_scale) and action_scale > 0):
             raise ValueError(f"action_scale must be a positive number, got {action_scale!r}")
         self.action_scale = float(action_scale)
@@ -75,7 +88,7 @@ class BatchedVecEnv(AgentSlotVecEnv):
         return array[self.slot_world, self.slot_agent]
 
     def _scaled(self, obs: np.ndarray) -> np.ndarray:
-        return obs if self.obs_scale is None else obs / self.obs_scale
+        return obs if self.encoder is None else self.encoder(obs)
 
     # ----------------------------------------------------------------- seeding / reset
     def seed(self, seed: int | None = None) -> list[int | None]:

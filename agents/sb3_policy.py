@@ -34,6 +34,7 @@ from typing import Any
 
 import numpy as np
 
+from agents.features import ObservationEncoder
 from baselines.policy import Policy
 
 ADAPTER_ATTR = "vo_adapter"
@@ -167,8 +168,8 @@ class SB3Policy(Policy):
         #: the env's ``n_neighbors`` this model was trained with (its observation size says)
         self.n_neighbors = k
         adapter: dict = getattr(self.model, ADAPTER_ATTR, None) or {}
-        scale = adapter.get("obs_scale")
-        self.obs_scale = None if scale is None else np.asarray(scale, dtype=np.float32)
+        #: how observations are encoded for the network (None: as the env gives them)
+        self.encoder = ObservationEncoder.from_settings(adapter, self.obs_dim)
         self.action_scale: float | None = adapter.get("action_scale")
         space = self.model.action_space
         self._unit_box = bool(np.allclose(space.low, -1.0) and np.allclose(space.high, 1.0))
@@ -192,8 +193,8 @@ class SB3Policy(Policy):
         if not agents:
             return {}
         batch = np.stack([np.asarray(observations[a], dtype=np.float32) for a in agents])
-        if self.obs_scale is not None:
-            batch = batch / self.obs_scale
+        if self.encoder is not None:
+            batch = self.encoder(batch)
         actions, _ = self.model.predict(batch, deterministic=True)
         u = self.clip(np.asarray(actions, dtype=np.float64).reshape(len(agents), 2) * self._scale)
         return dict(zip(agents, u, strict=True))

@@ -4,7 +4,8 @@
 wrapper                what it does
 =====================  ===================================================================
 ``ScaleActions``       exposes ``Box(-1, 1, (2,))`` actions, multiplied by ``a_max`` (m/s^2)
-``ScaleObservations``  divides each observation entry by a fixed physical scale
+``ScaleObservations``  encodes observations: each entry by a fixed physical scale (or
+                       ``agents.features``' ``"ego"`` encoding)
 =====================  ===================================================================
 
 Both keep every other attribute of the wrapped env (``agents``, ``accel_limit``, ``scenario``
@@ -19,7 +20,6 @@ flag unscaled. With them the circle and paper scenarios give entries of order on
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
 from typing import Any
 
 import gymnasium
@@ -27,31 +27,9 @@ import numpy as np
 from pettingzoo import ParallelEnv
 from pettingzoo.utils.wrappers import BaseParallelWrapper
 
-from vo_env.env import NEIGHBOR_FEATURES, SELF_FEATURES
+from agents.features import ObservationEncoder, ObsScales, observation_scale
 
-
-@dataclass(frozen=True)
-class ObsScales:
-    """Physical scales that observation entries are divided by."""
-
-    length: float = 4.0  # m: positions, goal/reference/neighbour offsets
-    velocity: float = 1.0  # m/s: own, reference and relative velocities
-    radius: float = 0.1  # m: own and neighbour radii
-
-    def __post_init__(self) -> None:
-        for key, value in asdict(self).items():
-            if not np.isfinite(value) or value <= 0:
-                raise ValueError(f"ObsScales.{key} must be a positive number, got {value!r}")
-
-
-def observation_scale(n_neighbors: int, scales: ObsScales = ObsScales()) -> np.ndarray:
-    """Per-entry divisor (float32, shape ``(11 + 6 K,)``) for the env's observation layout."""
-    L, V, R = scales.length, scales.velocity, scales.radius
-    own = [L, L, V, V, L, L, L, L, V, V, R]
-    neighbour = [L, L, V, V, R, 1.0]
-    out = np.array(own + neighbour * int(n_neighbors), dtype=np.float32)
-    assert len(out) == SELF_FEATURES + NEIGHBOR_FEATURES * int(n_neighbors)
-    return out
+__all__ = ["ObsScales", "ScaleActions", "ScaleObservations", "checked_scale", "observation_scale"]
 
 
 def checked_scale(name: str, scale: np.ndarray, dim: int) -> np.ndarray:
@@ -63,20 +41,31 @@ def checked_scale(name: str, scale: np.ndarray, dim: int) -> np.ndarray:
 
 
 class ScaleObservations(BaseParallelWrapper):
-    """Divide every observation (reset and step, including final ones) by a fixed scale vector.
+    """Encode every observation (reset and step, including final ones) for a network.
 
     Args:
         env: the parallel env (or a wrapper of it) with the vo-env observation layout.
         scale: per-entry divisor; default :func:`observation_scale` for the env's
             ``n_neighbors`` and :class:`ObsScales` defaults.
+        encoder: instead of ``scale``, any :class:`~agents.features.ObservationEncoder` (for
+            example ``features="ego"``).
     """
 
-    def __init__(self, env: ParallelEnv, scale: np.ndarray | None = None) -> None:
+    def __init__(
+        self, env: ParallelEnv, scale: np.ndarray | None = None, encoder: ObservationEncoder | None = None
+    ) -> None:
         super().__init__(env)
         dim = env.observation_space(env.possible_agents[0]).shape[0]
-        if scale is None:
-            scale = observation_scale((dim - SELF_FEATURES) // NEIGHBOR_FEATURES)
-        self.scale = checked_scale("scale", scale, dim)
+        if encoder is None:
+            encoder = ObservationEncoder(
+                dim, scale=None if scale is None else checked_scale("scale", scale, dim)
+            )
+        elif scale is not None:
+            raise ValueError("give ScaleObservations a scale or an encoder, not both")
+        if encoder.dim != dim:
+            raise ValueError(f"the encoder is for observations of size {encoder.dim}, the env gives {dim}")
+        self.encoder = encoder
+        self.scale = encoder.scale
         self._space = gymnasium.spaces.Box(-np.inf, np.inf, (dim,), np.float32)
 
     def observation_space(self, agent: str) -> gymnasium.spaces.Box:
@@ -91,7 +80,7 @@ class ScaleObservations(BaseParallelWrapper):
         return self._scale(obs), rewards, terms, truncs, infos
 
     def _scale(self, obs: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-        return {a: (np.asarray(o, dtype=np.float32) / self.scale) for a, o in obs.items()}
+        return {a: self.encoder(o) for a, o in obs.items()}
 
 
 class ScaleActions(BaseParallelWrapper):

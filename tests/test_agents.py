@@ -221,6 +221,34 @@ def test_a_stress_curriculum_moves_the_worlds_through_its_difficulties(tmp_path,
             train.Args(out="unused", **bad)
 
 
+def test_a_model_trained_on_ego_features_sees_them_again_when_it_acts(tmp_path, monkeypatch):
+    """--features ego on batched worlds: the model records its encoding, and SB3Policy feeds it
+    the same encoded observations the training slots gave it."""
+    from agents.features import ego_features
+    from agents.sb3_policy import TRUSTED_HASHES_ENV, SB3Policy, trust_model_file
+
+    train = load_train_script()
+    args = train.Args(scenes=("stress:3",), batched_worlds=2, features="ego", n_steps=8, batch_size=16,
+                      n_epochs=1, total_timesteps=32, eval_every=0, eval_episodes=0, checkpoint_every=0,
+                      progress=False, out=str(tmp_path / "ego"))  # fmt: skip
+    venv = train.make_vec_env(args)
+    assert venv.encoder.features == "ego"
+    venv.seed(3)
+    raw, _ = train.make_vec_env(args).env.reset(seed=3)
+    np.testing.assert_array_equal(venv.reset()[0], ego_features(raw[0, 0]))  # slot 0: world 0, agent 0
+    train.train(args)
+    monkeypatch.setenv(TRUSTED_HASHES_ENV, "")
+    trust_model_file(tmp_path / "ego" / "model.zip")
+    policy = SB3Policy(tmp_path / "ego" / "model.zip")
+    assert policy.encoder.features == "ego"
+    env = vo_env.parallel_env("stress", n_agents=3)
+    obs, infos = env.reset(seed=5)
+    policy.reset(env, seed=5)
+    actions = policy.act(obs, infos)
+    expected, _ = policy.model.predict(ego_features(np.stack(list(obs.values()))), deterministic=True)
+    np.testing.assert_allclose(np.stack(list(actions.values())), policy.clip(expected * env.accel_limit))
+
+
 def test_train_script_end_to_end_then_evaluate(tmp_path):
     out = tmp_path / "run"
     cmd = [sys.executable, str(ROOT / "scripts" / "train.py"), "--total-timesteps", "256", "--n-envs", "1",

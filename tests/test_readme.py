@@ -130,7 +130,7 @@ def test_recipe_train_a_policy(readme, monkeypatch):
     monkeypatch.setenv(TRUSTED_HASHES_ENV, "")  # trusted for this test only
     trust_model_file(path)
     policy = make_policy(f"ppo+shield:{path}")
-    assert policy.policy.obs_scale is not None and policy.policy.action_scale == 5.0
+    assert policy.policy.encoder is not None and policy.policy.action_scale == 5.0
     vo_env = ns["vo_env"]
     row = run_episode(vo_env.parallel_env("circle", n_agents=4, max_steps=40), policy, seed=0)
     assert row["agent_steps"] > 0 and "intervention_rate" in row

@@ -20,6 +20,7 @@ from baselines.vo.geometry import (
     kappa,
     ray_hits_disc,
     side_normal,
+    time_to_collision,
     truncated_half_plane,
     velocity_constraint,
 )
@@ -605,3 +606,30 @@ def test_closest_approach_vectorised():
     assert got.shape == (4, 3)
     for idx in np.ndindex(4, 3):
         assert got[idx] == pytest.approx(float(closest_approach(p[idx], v[idx], 1.5)), abs=1e-15)
+
+
+# ---------------------------------------------------------------- time to collision
+def test_time_to_collision_hand_worked():
+    # head-on: 2 m apart, closing at 1 m/s, r = 0.4 m -> the discs touch after 1.6 s
+    assert time_to_collision([1.0, 0.0], [2.0, 0.0], 0.4) == pytest.approx(1.6)
+    # 3-4-5: neighbour at (3, 4), host moving straight at it at 5 m/s, r = 1 -> (5 - 1) / 5 s
+    assert time_to_collision([3.0, 4.0], [3.0, 4.0], 1.0) == pytest.approx(0.8)
+    assert time_to_collision([-1.0, 0.0], [2.0, 0.0], 0.4) == np.inf  # moving apart
+    assert time_to_collision([0.0, 1.0], [2.0, 0.0], 0.4) == np.inf  # passing by
+    assert time_to_collision([0.0, 0.0], [0.3, 0.0], 0.4) == 0.0  # overlapping now
+    batch = time_to_collision(np.array([[1.0, 0.0], [0.0, 0.0]]), np.array([[2.0, 0.0], [5.0, 0.0]]), 0.4)
+    assert batch.shape == (2,) and batch[0] == pytest.approx(1.6) and batch[1] == np.inf
+
+
+@PROPS
+@given(vec, vec, radius)
+def test_time_to_collision_is_where_the_ray_enters_the_disc(v, p, r):
+    t = float(time_to_collision(v, p, r))
+    assert (t < np.inf) == bool(ray_hits_disc(v, p, r))
+    closest = float(closest_approach(p, v))
+    assume(abs(closest - r) > 1e-9 * max(1.0, r))  # a grazing ray: either answer is right
+    assert (t < np.inf) == (closest < r)
+    if 0.0 < t < np.inf:
+        assert np.hypot(*(t * v - p)) == pytest.approx(r, rel=1e-6, abs=1e-9)  # on the disc's rim
+        earlier = 0.999 * t
+        assert np.hypot(*(earlier * v - p)) >= r * (1 - 1e-9)  # and not inside before

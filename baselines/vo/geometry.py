@@ -40,6 +40,7 @@ __all__ = [
     "kappa",
     "ray_hits_disc",
     "side_normal",
+    "time_to_collision",
     "truncated_half_plane",
     "velocity_constraint",
 ]
@@ -178,6 +179,16 @@ def ray_hits_disc(v_ij: ArrayLike, p_ij: ArrayLike, r: ArrayLike) -> BoolArray:
     and checks for a real root with ``lambda >= 0``. Shapes as :func:`in_cone`, (...) bool.
     Zero ``v_ij`` gives False unless the discs already overlap/touch (then True, ``lambda = 0``).
     """
+    return time_to_collision(v_ij, p_ij, r) < np.inf
+
+
+def time_to_collision(v_ij: ArrayLike, p_ij: ArrayLike, r: ArrayLike) -> FloatArray:
+    """First ``lambda >= 0`` at which ``lambda v_ij`` enters the closed disc (:func:`ray_hits_disc`).
+
+    With ``p_ij = p_j - p_i`` (m), ``v_ij = v_i - v_j`` (m/s) and ``r = r_i + r_j`` (m) it is the
+    time (s) until the two discs touch if both keep their velocities: 0 if they already overlap
+    or touch, ``inf`` if they never meet. Shapes as :func:`in_cone`, (...) float.
+    """
     v = _as_vec(v_ij, "v_ij")
     p = _as_vec(p_ij, "p_ij")
     rr = _as_radius(r)
@@ -187,8 +198,10 @@ def ray_hits_disc(v_ij: ArrayLike, p_ij: ArrayLike, r: ArrayLike) -> BoolArray:
     overlap = c <= 0.0
     disc = b * b - a * c
     # For c > 0 both roots share the sign of b (their product c / a > 0), so b > 0 is needed.
-    hit = (a > 0.0) & (disc >= 0.0) & (b > 0.0)
-    return overlap | hit
+    hit = (a > 0.0) & (disc >= 0.0) & (b > 0.0) & ~overlap
+    # the smaller root, written as c / (b + sqrt(disc)) to keep its digits when disc ~ b^2
+    root = c / np.where(hit, b + np.sqrt(np.maximum(disc, 0.0)), 1.0)
+    return np.where(overlap, 0.0, np.where(hit, root, np.inf))
 
 
 def closest_approach(p_ij: ArrayLike, v_ij: ArrayLike, horizon: ArrayLike = np.inf) -> FloatArray:

@@ -57,13 +57,15 @@ from stable_baselines3.common.logger import configure
 
 import vo_env
 from agents.batched_vec_env import BatchedVecEnv
+from agents.features import FEATURES, ObservationEncoder, ObsScales
 from agents.sb3_policy import ADAPTER_ATTR, trust_model_file
 from agents.vec_env import MultiAgentVecEnv
-from agents.wrappers import ObsScales, ScaleActions, ScaleObservations, observation_scale
+from agents.wrappers import ScaleActions, ScaleObservations
 from baselines.lab.evaluation import EvalSpec, evaluate, summarize
 from baselines.lab.provenance import machine_info, package_version
 from vo_env import validation as check
 from vo_env.files import atomic_write_json
+from vo_env.observation import observation_size
 
 #: Training env j of a run with seed S starts from reset seed TRAIN_SEED_BASE + 1000 S + j.
 TRAIN_SEED_BASE = 1_000_000_000
@@ -111,6 +113,13 @@ class Args:
                           "evaluation keeps the default (an agent ends at its goal)")  # fmt: skip
     at_goal_reward: float = opt(0.0, "training envs only: reward per step an agent is at its goal "
                                 "(RewardSpec.at_goal; with --hold-goal it pays to stay there)")  # fmt: skip
+    features: str = opt(
+        "scaled",
+        "observation encoding: 'scaled' (every entry by a fixed scale) or 'ego' "
+        "(goal direction, neighbour proximity and time to collision; no absolute "
+        "position; agents/features.py)",
+        choices=FEATURES,
+    )
     obs_length_scale: float = opt(ObsScales.length, "observation scale of lengths, m")
     obs_velocity_scale: float = opt(ObsScales.velocity, "observation scale of velocities, m/s")
     obs_radius_scale: float = opt(ObsScales.radius, "observation scale of radii, m")
@@ -292,9 +301,10 @@ def training_wrapper(args: Args) -> EnvWrapper | None:
     return functools.partial(shield_wrapper(), intervention_penalty=args.intervention_penalty)
 
 
-def obs_scale(args: Args, n_neighbors: int) -> np.ndarray:
+def observation_encoder(args: Args, n_neighbors: int) -> ObservationEncoder:
+    """The ``--features`` encoding with the ``--obs-*-scale`` scales, for ``n_neighbors`` slots."""
     scales = ObsScales(args.obs_length_scale, args.obs_velocity_scale, args.obs_radius_scale)
-    return observation_scale(n_neighbors, scales)
+    return ObservationEncoder(observation_size(n_neighbors), args.features, scales)
 
 
 def make_env_fn(
@@ -307,7 +317,7 @@ def make_env_fn(
         if env_wrapper is not None:
             env = env_wrapper(env)
         env = ScaleActions(env)
-        return ScaleObservations(env, obs_scale(args, env.unwrapped.n_neighbors))
+        return ScaleObservations(env, encoder=observation_encoder(args, env.unwrapped.n_neighbors))
 
     return make
 
@@ -328,7 +338,8 @@ def make_vec_env(args: Args, env_wrapper: EnvWrapper | None = None) -> MultiAgen
         batch = vo_env.batched_env(scenes[0][0], args.batched_worlds, world_options=worlds, **options)
         if args.difficulty:
             batch.set_world_options(world_options(args, args.difficulty[0]))
-        return BatchedVecEnv(batch, obs_scale(args, batch.n_neighbors), batch.accel_limit)
+        encoder = observation_encoder(args, batch.n_neighbors)
+        return BatchedVecEnv(batch, action_scale=batch.accel_limit, encoder=encoder)
     fns = [make_env_fn(args, env_wrapper, scenes[j % len(scenes)]) for j in range(args.n_envs)]
     return MultiAgentVecEnv(fns)
 
@@ -391,11 +402,11 @@ def make_model(args: Args, venv: MultiAgentVecEnv | BatchedVecEnv) -> BaseAlgori
     # the model's own seed() call seeded envs with `seed + j`; move training off evaluation seeds
     venv.seed(TRAIN_SEED_BASE + 1000 * args.seed)
     if isinstance(venv, BatchedVecEnv):
-        scale, action_scale = venv.obs_scale, venv.action_scale
+        encoder, action_scale = venv.encoder, venv.action_scale
     else:
-        scale, action_scale = venv.envs[0].scale, venv.envs[0].unwrapped.accel_limit
+        encoder, action_scale = venv.envs[0].encoder, venv.envs[0].unwrapped.accel_limit
     setattr(model, ADAPTER_ATTR, {
-        "obs_scale": scale.tolist(),
+        **encoder.settings(),
         "action_scale": float(action_scale),
         "env_options": env_options(args, training=True),
         "scenes": [env_options(args, training=True, scene=sc) for sc in scene_list(args)],
