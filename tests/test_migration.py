@@ -98,7 +98,14 @@ def test_a_schema1_folder_migrates_and_the_store_reads_it(tmp_path):
     stale = json.loads((cells / f"{old_changed}.spec.json").read_text())
     assert "braking_share" in stale["stale"] and store.old_schema_specs() == []
     again = migrate(tmp_path)
-    assert (again.cells, again.caches, again.current, again.renamed) == (0, 0, 2, 0)
+    assert (again.cells, again.caches, again.current, again.renamed, again.edited) == (0, 0, 2, 0, 0)
+    # a run cut short before its renames and edits: the next run finishes them
+    store.rows_path(vo).rename(cells / f"{old_vo}.jsonl")
+    (tmp_path / "exp" / "summary.json").write_text(json.dumps({"keys": [old_vo]}))
+    finish = migrate(tmp_path)
+    assert (finish.cells, finish.renamed, finish.edited) == (0, 1, 1)
+    assert list(store.saved_rows(vo)) == [0]
+    assert json.loads((tmp_path / "exp" / "summary.json").read_text()) == {"keys": [vo.key]}
 
 
 def test_a_learned_policy_cell_needs_its_model(tmp_path):

@@ -174,13 +174,15 @@ def migrate(
 
     ``root`` is searched for ``cells/`` folders (or is one); renames and text edits cover the
     whole tree, so a summary beside the cells follows. Safe to run again: current cells are
-    counted and left alone, and a run cut short resumes (a spec is written before its files move).
+    counted and left alone, and a run cut short is finished by the next one (a spec is written
+    first and names the key it came from, ``migrated_from``; renames and text edits follow it).
     """
     root, models = Path(root), Path(models)
     if not root.is_dir():
         raise FileNotFoundError(f"{root}: no such folder")
     report = MigrationReport()
     rewritten: dict[Path, dict[str, Any]] = {}
+    moves: dict[str, str] = {}  # old key -> new key, of this run and of earlier ones
     for path, key in _records(root):
         spec = path.name.endswith(".spec.json")
         try:
@@ -191,6 +193,8 @@ def migrate(
             continue
         if identity.get("schema") == CELL_SCHEMA:
             report.current += spec
+            if spec and "migrated_from" in saved:  # finish the moves of a run cut short
+                moves[saved["migrated_from"]] = saved["key"]
             continue
         if "stale" in saved:
             report.stale[str(path)] = saved["stale"]
@@ -210,16 +214,17 @@ def migrate(
         extra = {"key": new_key, "migrated_from": old_key} if spec else {}
         rewritten[target] = {**saved, "identity": new, **extra}
         log(f"{path}: {old_key} -> {new_key}")
-    if dry_run or not report.migrated:
+    moves.update(report.migrated)
+    if dry_run or not moves:
         return report
     for path, content in rewritten.items():
         atomic_write_json(path, canonical(content))
-    old_keys = sorted(report.migrated, key=len, reverse=True)
+    old_keys = sorted(moves, key=len, reverse=True)
     for path in sorted(root.rglob("*"), key=lambda p: len(p.parts), reverse=True):  # deepest first
         name = path.name
         for old in old_keys:
             if old in name:
-                target = path.with_name(name.replace(old, report.migrated[old]))
+                target = path.with_name(name.replace(old, moves[old]))
                 if target.exists():
                     if target in rewritten:  # the old record, already rewritten under the new key
                         path.unlink()
@@ -230,12 +235,12 @@ def migrate(
                 report.renamed += 1
                 break
     for path in sorted(root.rglob("*")):
-        if path.suffix not in _TEXT_SUFFIXES or not path.is_file() or path in rewritten:
+        if path.suffix not in _TEXT_SUFFIXES or not path.is_file() or path.name.endswith(".spec.json"):
             continue
         text = path.read_text(encoding="utf-8")
         edited = text
         for old in old_keys:
-            edited = edited.replace(old, report.migrated[old])
+            edited = edited.replace(old, moves[old])
         if edited != text:
             atomic_write_text(path, edited)
             report.edited += 1
