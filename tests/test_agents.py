@@ -23,6 +23,7 @@ SHIPPED_PEN = ROOT / "models" / "ppo_shield_mix_pen.zip"  # the same with the in
 SHIPPED_NO_SHIELD_MIX = ROOT / "models" / "ppo_mix.zip"
 SHIPPED_NO_SHIELD_HOLD = ROOT / "models" / "ppo_mix_hold.zip"
 SHIPPED_STRESS = ROOT / "models" / "ppo_stress_curriculum.zip"  # batched stress worlds, a curriculum
+SHIPPED_EGO = ROOT / "models" / "ppo_stress_ego.zip"  # the same with the "ego" observation encoding
 SHIPPED_CIRCLE_HOLD = ROOT / "models" / "ppo_circle6_hold.zip"
 
 
@@ -272,10 +273,11 @@ def test_train_script_end_to_end_then_evaluate(tmp_path):
 
 # ------------------------------------------------------------------------------ SB3Policy
 @pytest.mark.parametrize("path", [SHIPPED, SHIPPED_CIRCLE_HOLD, SHIPPED_NO_SHIELD_MIX, SHIPPED_NO_SHIELD_HOLD,
-                                  SHIPPED_SHIELD, SHIPPED_MIX, SHIPPED_PEN, SHIPPED_STRESS],
+                                  SHIPPED_SHIELD, SHIPPED_MIX, SHIPPED_PEN, SHIPPED_STRESS, SHIPPED_EGO],
                          ids=["ppo", "ppo-hold-goal", "ppo-3-scenes", "ppo-3-scenes-hold-goal",
                               "ppo-shield-trained", "ppo-shield-trained-3-scenes",
-                              "ppo-shield-trained-3-scenes-pen", "ppo-stress-curriculum"])  # fmt: skip
+                              "ppo-shield-trained-3-scenes-pen", "ppo-stress-curriculum",
+                              "ppo-stress-ego"])  # fmt: skip
 def test_shipped_model_loads_and_acts_in_one_batched_call(path):
     from agents.sb3_policy import SB3Policy
 
