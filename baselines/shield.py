@@ -104,8 +104,7 @@ from baselines.qp.mpc_qp import (
 from baselines.vo.constraints import (
     VOConstraintBuilder,
     braking_barrier_rows,
-    check_flag,
-    separation_speed_cap,
+    speed_caps,
     urgency_weights,
 )
 from baselines.vo.neighbors import NeighborPipeline
@@ -192,10 +191,6 @@ class VOShield:
             share" in the module docstring). Evidence: docs/results.md s.14.
         control_weight: the predictive filter's tiny input weight (keeps the planned inputs
             after the first one small).
-        sight_limit: with the cap, also cap every agent, whatever it sees, at the speed that
-            stops it within the sensing radius (space beyond it counts as occupied). Learned
-            policies run at up to 5.7 m/s, and a neighbour that appears at 2 m is then too close
-            to avoid.
         **options: any field of the settings, overridden by name (``VOShield(horizon=10)``).
     """
 
@@ -206,7 +201,6 @@ class VOShield:
         settings: VOSettings | None = None,
         *,
         control_weight: float = 1e-6,
-        sight_limit: bool = True,
         **options: Any,
     ) -> None:
         require_solver("daqp", "the VO shield")
@@ -214,7 +208,7 @@ class VOShield:
         self.vo_settings = s
         r = s.resolved()
         self._resolved = r
-        self.sight_limit = check_flag("sight_limit", sight_limit)
+        self.sight_limit = r.sight_limit
         self.control_weight = positive("control_weight", control_weight)
         self.barrier, self.barrier_braking, self.barrier_delta = r.barrier, r.barrier_braking, r.barrier_delta
         self.braking_share, self.slack_urgency = r.braking_share, r.slack_urgency
@@ -232,8 +226,7 @@ class VOShield:
 
     def settings(self) -> dict[str, Any]:
         """Every setting that changes the filter, defaults resolved (see ``Policy.settings``)."""
-        own = {"control_weight": self.control_weight, "sight_limit": self.sight_limit}
-        return {**self._resolved.record(), **own}
+        return {**self._resolved.record(), "control_weight": self.control_weight}
 
     # ------------------------------------------------------------------ episode set-up
     def reset(self, env, seed: int | None = None) -> None:
@@ -404,11 +397,9 @@ class VOShield:
 
     def _caps(self, x0, radius, nb) -> np.ndarray:
         """(A,) speed-and-separation caps, m/s per axis (``inf``: none; all ``inf`` when off)."""
-        if not self.braking_share:
-            return np.full(len(x0), np.inf)
         sight = self.sensing_radius if self.sight_limit else None
-        return separation_speed_cap(x0[:, :2], x0[:, 2:], radius, nb, self.braking_share * self.u_max,
-                                    sight=sight)  # fmt: skip
+        caps = speed_caps(x0, radius, nb, self.braking_share, self.u_max, sight)
+        return np.full(len(x0), np.inf) if caps is None else caps
 
     def _cap_box(self, x0, cap) -> tuple[np.ndarray, np.ndarray]:
         """(A, 2) bounds ``lo <= v_1 <= hi`` (m/s) on the next velocity under the caps."""

@@ -50,7 +50,7 @@ from baselines.vo.constraints import (
     VOConstraintBuilder,
     braking_barrier,
     check_lookahead,
-    separation_speed_cap,
+    speed_caps,
     urgency_weights,
 )
 from baselines.vo.neighbors import NeighborPipeline
@@ -378,10 +378,8 @@ class VOMPC(MPCBase):
         self.builder.reset(env.scenario.n_agents, n_entities)
 
     def _speed_caps(self, x0, radius, nb):
-        if not self.braking_share:
-            return None
-        braking = self.braking_share * self.accel_limit
-        return separation_speed_cap(x0[:, :2], x0[:, 2:], radius, nb, braking)
+        sight = self.sensing_radius if self.vo_settings.sight_limit else None
+        return speed_caps(x0, radius, nb, self.braking_share, self.accel_limit, sight)
 
     def _rows(self, hosts, host, radius, nb):
         normals, rhs = self.builder.rows(hosts, host, radius, nb)

@@ -9,7 +9,7 @@ import pytest
 
 from baselines.lab.evaluation import EvalSpec
 from baselines.lab.experiments import CELL_SCHEMA, Cell, CellStore
-from baselines.lab.migration import _policy_name, migrate, schema1_identity
+from baselines.lab.migration import _policy_name, comparable_identity, migrate, schema1_identity
 from baselines.shield import VOShield
 from baselines.vo_mpc import VOMPC
 from vo_env.files import append_jsonl, atomic_write_json
@@ -114,13 +114,29 @@ def test_a_learned_policy_cell_needs_its_model(tmp_path):
         pytest.skip("no shipped model")
     cell = Cell(EvalSpec(f"ppo:{model}", ENV), 1, label="t")
     key = _schema1_cell(tmp_path, cell)
-    assert (
-        "not found"
-        in migrate(tmp_path, models=tmp_path / "nowhere", dry_run=True).stale[
-            str(tmp_path / f"{key}.spec.json")
-        ]
-    )
+    blind = migrate(tmp_path, models=tmp_path / "nowhere")  # named, not marked stale
+    assert "not found" in blind.unchecked[str(tmp_path / f"{key}.spec.json")] and not blind.stale
     assert migrate(tmp_path, models=model.parent).migrated == {key: cell.key}
+
+
+def test_a_setting_added_since_is_filled_in_with_the_value_that_did_what_the_cell_did(tmp_path):
+    """A schema-2 cell recorded before a setting of SETTINGS_ADDED existed migrates when the
+    setting is at its listed value, and is stale when the current code runs it otherwise."""
+    plain = Cell(EvalSpec("vo-mpc", ENV), 1, seed=3, label="t")
+    capped = Cell(EvalSpec("vo-mpc", ENV, {"sight_limit": True}), 1, seed=3, label="t")
+    keys = []
+    for cell in (plain, capped):
+        identity = cell.identity()
+        del identity["policy_settings"]["sight_limit"]  # as recorded before the setting existed
+        keys.append(f"{cell.key.rsplit('_', 1)[0]}_{Cell.digest_of(identity)}")
+        atomic_write_json(tmp_path / f"{keys[-1]}.spec.json", {"key": keys[-1], "identity": identity})
+    report = migrate(tmp_path)
+    assert report.migrated == {keys[0]: plain.key}
+    assert "sight_limit: '<missing>' -> True" in report.stale[str(tmp_path / f"{keys[1]}.spec.json")]
+    with_key = plain.identity()
+    without = {**with_key, "policy_settings": dict(with_key["policy_settings"])}
+    del without["policy_settings"]["sight_limit"]
+    assert comparable_identity(with_key) == comparable_identity(without)
 
 
 def test_committed_cells_are_what_the_current_code_computes():

@@ -222,3 +222,19 @@ def test_det_mpc_keeps_its_hyperplane_on_a_head_on_swap():
     assert row["min_distance"] >= 0.2 - 1e-4  # the buggy version reached 0.046 m
     row = run_episode(_swap(0.6, noise_scale=1.0), make_policy("det-mpc"), 0)
     assert row["success"]
+
+
+def test_the_sight_limit_keeps_a_late_agent_from_outrunning_its_sensor():
+    """A lone agent 40 m from its goal behind a reference at 8 m/s: the plain VO-MPC sprints far
+    beyond what it could stop from within its 2 m sensing radius; with ``sight_limit`` its speed
+    stays at the cap sqrt(2 * 0.5 a_max * (2 - 2 r)) = 3.0 m/s (noise off, r = 0.1 m)."""
+    sc = vo_env.Scenario("late", np.array([[0.0, 0.0]]), np.array([[40.0, 0.0]]), np.array([0.1]),
+                         reference_duration=5.0, max_steps=60)  # fmt: skip
+    cap = np.sqrt(2 * 0.5 * 5.0 * (2.0 - 0.2))
+    speeds = {}
+    for sight in (False, True):
+        env = vo_env.parallel_env(sc, noise_scale=0.0, record=True)
+        run_episode(env, make_policy("vo-mpc", sight_limit=sight), 0)
+        speeds[sight] = np.abs(env.episode_log.arrays()["velocities"][..., 0]).max()
+    assert speeds[False] > 1.5 * cap
+    assert speeds[True] == pytest.approx(cap, abs=0.05)

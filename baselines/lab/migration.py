@@ -1,23 +1,29 @@
-"""Upgrade saved experiment cells to the current cell schema (:data:`CELL_SCHEMA`).
+"""Upgrade saved experiment cells to what the current code calls them.
 
-Schema 1 (cells written before 2026-12-17) recorded a policy setting only while its option was
-on: ``braking_share`` only when non-zero, the barrier's three keys only with the barrier, and
-so on (:data:`SCHEMA1_OMITTED`). Schema 2 records every setting, always. Both hash into the
-cell's key, so a schema-1 cell is not found by the current code.
+A cell's key hashes its identity (:meth:`~baselines.lab.experiments.Cell.identity`), so a cell
+recorded by an older vo-env is not found when its identity is written differently now, even if
+it is the same experiment. Two such changes are known:
 
-:func:`migrate` recomputes each schema-1 cell's identity with the current code (from the saved
-policy, options, environment options and seed) and accepts it only if leaving out what schema 1
-left out gives back the saved identity exactly: the cell's settings still hold. It then writes
-the new spec, renames every file and folder named after the old key (rows, episodes, timings,
-failure files) and replaces the old key in the text files of the tree (summaries, reports).
-A cell whose settings changed since it was recorded, or whose policy cannot be built, is left
-as it is and marked ``"stale"`` with the reason, so the store no longer asks to migrate it.
+* Schema 1 (cells written before 2026-12-17) recorded a policy setting only while its option was
+  on: ``braking_share`` only when non-zero, the barrier's three keys only with the barrier, and
+  so on (:data:`SCHEMA1_OMITTED`). Schema 2 (:data:`CELL_SCHEMA`) records every setting, always.
+* A setting added to ``Policy.settings()`` since then (:data:`SETTINGS_ADDED`) is missing from
+  the cells recorded before it, which ran as its listed value does.
+
+:func:`migrate` recomputes each cell's identity with the current code (from the saved policy,
+options, environment options and seed). If it differs from the saved one, the cell is accepted
+only if both agree once what they may differ in is left out (:func:`comparable_identity`): the
+cell's settings still hold. It then writes the new spec, renames every file and folder named
+after the old key (rows, episodes, timings, failure files) and replaces the old key in the text
+files of the tree (summaries, reports). A cell whose settings changed since it was recorded is
+left as it is and marked ``"stale"`` with the reason, so the store no longer asks to migrate
+it; one whose policy cannot be built here (a missing model file) is left unmarked and named.
 Learned policies are found by file name in ``models`` and must have the recorded content hash.
 
 Example::
 
     report = migrate("results", models="models")
-    print(report)  # 145 cells and 11 cached records migrated to schema 2, 2 stale, ...
+    print(report)  # 145 cells and 11 cached records migrated (schema 2), 2 stale, ...
 """
 
 from __future__ import annotations
@@ -33,7 +39,8 @@ from baselines.lab.evaluation import EvalSpec
 from baselines.lab.experiments import CELL_SCHEMA, Cell, canonical
 from vo_env.files import atomic_write_json, atomic_write_text
 
-__all__ = ["SCHEMA1_OMITTED", "MigrationReport", "migrate", "schema1_identity"]
+__all__ = ["SCHEMA1_OMITTED", "SETTINGS_ADDED", "MigrationReport", "comparable_identity", "migrate",
+           "schema1_identity"]  # fmt: skip
 
 #: settings that schema 1 left out while off (None, False or 0)
 SCHEMA1_OMITTED = (
@@ -56,6 +63,9 @@ _SCHEMA1_DEPENDENT = {
     "imm_switch_prob": "quiet_accel_psd",
     "sight_limit": "braking_share",
 }
+#: settings added to ``Policy.settings()`` after schema 2 began, each with the value that does
+#: what the code did before the setting existed
+SETTINGS_ADDED: dict[str, Any] = {"sight_limit": False}  # the VO-MPC's; the shield had it before
 _TEXT_SUFFIXES = {".json", ".md", ".yaml", ".yml", ".csv", ".txt"}
 
 
@@ -76,6 +86,23 @@ def _schema1_settings(settings: Any) -> Any:
     return out
 
 
+def _without_added(settings: Any) -> Any:
+    if not isinstance(settings, dict):
+        return settings
+    out = {k: _without_added(v) for k, v in settings.items()}
+    return {k: v for k, v in out.items() if not (k in SETTINGS_ADDED and v == SETTINGS_ADDED[k])}
+
+
+def comparable_identity(identity: dict[str, Any]) -> dict[str, Any]:
+    """What two code versions must agree on for a cell to be the same experiment: the identity
+    with no schema number, the schema-1 omissions left out and :data:`SETTINGS_ADDED` at their
+    listed values left out (applied to both sides)."""
+    out = schema1_identity(identity)
+    if "policy_settings" in out:
+        out["policy_settings"] = _without_added(out["policy_settings"])
+    return out
+
+
 def schema1_identity(identity: dict[str, Any]) -> dict[str, Any]:
     """A cell identity as schema 1 wrote it (off settings left out, no schema number), compared
     the same way on both sides: a schema-1 identity is returned unchanged up to such keys."""
@@ -93,17 +120,19 @@ class MigrationReport:
     cells: int = 0  # spec files migrated (a key can be in several folders)
     caches: int = 0  # other files named after a cell (recorded episodes, timings) migrated
     stale: dict[str, str] = field(default_factory=dict)  # spec path -> reason
+    unchecked: dict[str, str] = field(default_factory=dict)  # path -> why its policy was not built
     current: int = 0
     renamed: int = 0
     edited: int = 0
 
     def __str__(self) -> str:
         lines = [
-            f"{self.cells} cells and {self.caches} cached records migrated to schema {CELL_SCHEMA}, "
+            f"{self.cells} cells and {self.caches} cached records migrated (schema {CELL_SCHEMA}), "
             f"{len(self.stale)} stale, "
             f"{self.current} already current; {self.renamed} paths renamed, {self.edited} text files edited"
         ]
         lines += [f"  stale: {path}: {reason}" for path, reason in self.stale.items()]
+        lines += [f"  not checked: {path}: {reason}" for path, reason in self.unchecked.items()]
         return "\n".join(lines)
 
 
@@ -122,21 +151,21 @@ def _policy_name(label: str, models: Path) -> str:
     return f"{kind}:{models / name}" if sep else label
 
 
-def _new_identity(saved: dict[str, Any], models: Path) -> dict[str, Any]:
-    """The current code's identity of a saved schema-1 cell (raises ValueError why not)."""
+class _CannotBuild(Exception):
+    """The cell's policy cannot be built here (a missing model file, an option it no longer takes)."""
+
+
+def _current_identity(saved: dict[str, Any], models: Path) -> dict[str, Any]:
+    """The current code's identity of a saved cell (raises :class:`_CannotBuild` why not)."""
     identity = saved["identity"]
     policy = _policy_name(identity["policy"], models)
     if ":" in identity["policy"] and not Path(policy.partition(":")[2]).is_file():
-        raise ValueError(f"model file {policy.partition(':')[2]} not found (pass models=)")
+        raise _CannotBuild(f"model file {policy.partition(':')[2]} not found (pass models=)")
     spec = EvalSpec(policy, identity["env_options"], identity["policy_options"])
     try:
-        new = Cell(spec, 1, seed=identity["seed"]).identity()
+        return Cell(spec, 1, seed=identity["seed"]).identity()
     except Exception as exc:  # the policy no longer builds with these options
-        raise ValueError(f"the policy does not build now ({type(exc).__name__}: {exc})") from None
-    differences = _differences(schema1_identity(identity), schema1_identity(new))
-    if differences:
-        raise ValueError("settings changed since it was recorded: " + "; ".join(differences[:6]))
-    return new
+        raise _CannotBuild(f"the policy does not build now ({type(exc).__name__}: {exc})") from None
 
 
 _KEY = re.compile(r".+_[0-9a-f]{10}$")
@@ -191,20 +220,22 @@ def migrate(
         except (json.JSONDecodeError, UnicodeDecodeError, KeyError, TypeError) as exc:
             report.stale[str(path)] = f"not a cell spec file ({type(exc).__name__}: {exc})"
             continue
-        if identity.get("schema") == CELL_SCHEMA:
+        try:
+            new = _current_identity(saved, models)
+        except _CannotBuild as exc:
+            report.unchecked[str(path)] = str(exc)
+            continue
+        if new == identity:
             report.current += spec
             if spec and "migrated_from" in saved:  # finish the moves of a run cut short
                 moves[saved["migrated_from"]] = saved["key"]
             continue
-        if "stale" in saved:
-            report.stale[str(path)] = saved["stale"]
-            continue
-        try:
-            new = _new_identity(saved, models)
-        except (ValueError, KeyError, TypeError) as exc:
-            report.stale[str(path)] = str(exc)
-            if not dry_run:
-                atomic_write_json(path, {**saved, "stale": str(exc)})
+        differences = _differences(comparable_identity(identity), comparable_identity(new))
+        if differences:
+            reason = "settings changed since it was recorded: " + "; ".join(differences[:6])
+            report.stale[str(path)] = reason
+            if not dry_run and saved.get("stale") != reason:
+                atomic_write_json(path, {**saved, "stale": reason})
             continue
         new_key = f"{old_key.rsplit('_', 1)[0]}_{Cell.digest_of(new)}"
         report.migrated[old_key] = new_key

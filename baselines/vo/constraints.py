@@ -229,6 +229,22 @@ def urgency_weights(host_pos: np.ndarray, radius: np.ndarray, nb: NeighborSet, u
     return np.clip(urgency / gap, 1.0, 20.0)
 
 
+def speed_caps(
+    x0: np.ndarray,
+    radius: np.ndarray,
+    nb: NeighborSet,
+    braking_share: float,
+    accel_limit: float,
+    sight: float | None = None,
+) -> np.ndarray | None:
+    """(A,) per-axis speed caps (m/s) of hosts in states ``x0`` (A, 4): :func:`separation_speed_cap`
+    braking at ``braking_share * accel_limit``, or None when ``braking_share`` is 0 (no cap).
+    Shared by the VO-MPC and the shield; ``sight`` as there."""
+    if not braking_share:
+        return None
+    return separation_speed_cap(x0[:, :2], x0[:, 2:], radius, nb, braking_share * accel_limit, sight=sight)
+
+
 def separation_speed_cap(
     host_pos: np.ndarray,
     host_vel: np.ndarray,

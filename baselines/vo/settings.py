@@ -93,6 +93,10 @@ class VOSettings:
         noise: the model's noise (None: the environment's).
     Caps, barrier and the QP:
         braking_share: speed-and-separation cap as a share of the input bound (0: off).
+        sight_limit: with the cap, also cap every agent, whatever it sees, at the speed that
+            stops it within the sensing radius (space beyond it counts as occupied: no outrunning
+            the sensor). The shield's default: learned policies run at up to 5.7 m/s, and a
+            neighbour that appears at 2 m is then too close to avoid.
         barrier: the braking-distance barrier rows (None, shield only: on for one step).
         barrier_braking: the barrier's braking share of a_max; barrier_delta: its risk level.
         slack_urgency: m, rows weighted by clip(slack_urgency / gap, 1, 20) (0: equal).
@@ -122,6 +126,7 @@ class VOSettings:
     passive_accel_psd: float | None = 0.0
     noise: NoiseSpec | None = None
     braking_share: float = DEFAULT_BRAKING_SHARE
+    sight_limit: bool = False
     barrier: bool | None = False
     barrier_braking: float = DEFAULT_BARRIER_BRAKING
     barrier_delta: float = DEFAULT_BARRIER_DELTA
@@ -149,6 +154,7 @@ class VOSettings:
         keep(self, "neighbor_lookahead", check_lookahead(self.neighbor_lookahead))
         keep(self, "take_over_softened", check_flag("take_over_softened", self.take_over_softened))
         keep(self, "braking_share", check_braking_share(self.braking_share))
+        keep(self, "sight_limit", check_flag("sight_limit", self.sight_limit))
         keep(self, "slack_urgency", check_slack_urgency(self.slack_urgency))
         if self.barrier is not None:
             keep(self, "barrier", check_flag("barrier", self.barrier))
@@ -206,6 +212,7 @@ class VOSettings:
             "prediction_accel_psd": self.prediction_accel_psd,
             **tracker_settings(self.quiet_accel_psd, self.passive_accel_psd),
             "braking_share": self.braking_share,
+            "sight_limit": self.sight_limit,
             "barrier": self.barrier,
             "barrier_braking": self.barrier_braking,
             "barrier_delta": self.barrier_delta,
@@ -223,8 +230,8 @@ class VOSettings:
     def shield(cls) -> VOSettings:
         """The shield's defaults: one step, cones to 1 s, the barrier, full take-over."""
         return cls(time_horizon=None, passive_position_delta=None, neighbor_lookahead=0.0,
-                   take_over_softened=True, braking_share=SHIELD_BRAKING_SHARE, barrier=None,
-                   horizon=1, rho=DEFAULT_RHO)  # fmt: skip
+                   take_over_softened=True, braking_share=SHIELD_BRAKING_SHARE, sight_limit=True,
+                   barrier=None, horizon=1, rho=DEFAULT_RHO)  # fmt: skip
 
     @classmethod
     def paper(cls) -> VOSettings:
