@@ -221,6 +221,12 @@ def test_stress_command_writes_tables_and_replayable_failures(tmp_path, capsys):
     summary = json.loads((out / "summary.json").read_text())
     by_policy = {c["policy"]: c for c in summary["cells"]}
     assert by_policy["goal"]["scenes"] == 3 and by_policy["goal+shield"]["scenes"] == 3
+    from baselines.lab.experiments import load_results
+
+    rows = load_results(out)
+    for name, cell in by_policy.items():
+        part = rows[rows["policy"] == name]
+        assert cell["agents_home"] == pytest.approx(part["agents_at_goal"].sum() / part["n_agents"].sum())
     report = (out / "report.md").read_text()
     assert "| `goal` | 3 |" in report and "| `goal+shield` | 3 |" in report
     assert "![collision rate against goal rate, noise 1](tradeoff_noise1.png)" in report

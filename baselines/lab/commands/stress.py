@@ -138,6 +138,7 @@ def stress_summary(rows: list[dict]) -> dict[str, Any]:
     agents = sum(r["n_agents"] for r in rows)
     agents_free = agents - sum(r["agents_in_collision"] for r in rows)
     goals = sum(bool(r["goal_reached"]) for r in rows)
+    home = sum(r["agents_at_goal"] for r in rows)
     extra = [r["max_time_to_goal"] - r["reference_duration"] for r in rows
              if r.get("max_time_to_goal") is not None and "reference_duration" in r]  # fmt: skip
     steps = max(sum(r.get("agent_steps", 0) for r in rows), 1)
@@ -152,6 +153,8 @@ def stress_summary(rows: list[dict]) -> dict[str, Any]:
         "agents_collision_free_ci95": list(wilson_interval(agents_free, agents)),
         "goal_rate": goals / n,
         "goal_ci95": list(wilson_interval(goals, n)),
+        "agents_home": home / agents,
+        "agents_home_ci95": list(wilson_interval(home, agents)),
         "extra_time_to_goal_s": float(np.mean(extra)) if extra else None,
         "min_clearance": min(clearance) if clearance else None,
         "fallback_rate": sum(r.get("fallbacks", 0) for r in rows) / steps,
@@ -175,10 +178,10 @@ def report_table(summaries: list[tuple[Cell, dict]]) -> list[str]:
     for noise in sorted({c.spec.env_options["noise_scale"] for c, _ in summaries}):
         lines += [
             f"### Noise {noise:g} x W", "",
-            "| policy | scenes | collision-free (95% CI) | agents collision-free | all goals | extra time "
-            "to goal [s] | min clearance [m] | collisions a-a / a-mover / a-static / mover-parked "
-            "| fallback / softened rate | ms/agent-step |",
-            "|---|---|---|---|---|---|---|---|---|---|",
+            "| policy | scenes | collision-free (95% CI) | agents collision-free | all goals | agents home "
+            "| extra time to goal [s] | min clearance [m] | collisions a-a / a-mover / a-static / "
+            "mover-parked | fallback / softened rate | ms/agent-step |",
+            "|---|---|---|---|---|---|---|---|---|---|---|",
         ]  # fmt: skip
         for cell, s in summaries:
             if cell.spec.env_options["noise_scale"] != noise or not s["scenes"]:
@@ -191,7 +194,8 @@ def report_table(summaries: list[tuple[Cell, dict]]) -> list[str]:
             lines.append(
                 f"| `{name}` | {s['scenes']} | {_rate(s['collision_free'], s['collision_free_ci95'])} "
                 f"| {_rate(s['agents_collision_free'], s['agents_collision_free_ci95'])} "
-                f"| {_rate(s['goal_rate'], s['goal_ci95'])} | {extra} | {clear} | {kinds} "
+                f"| {_rate(s['goal_rate'], s['goal_ci95'])} "
+                f"| {_rate(s['agents_home'], s['agents_home_ci95'])} | {extra} | {clear} | {kinds} "
                 f"| {s['fallback_rate']:.4f} / {s['softened_rate']:.4f} | {ms} |"
             )
         lines.append("")
@@ -286,7 +290,8 @@ def main(argv: list[str] | None = None) -> int:
         f"Scenes: seeds {args.seed}-{args.seed + args.scenes - 1} of the stress family (version "
         f"{STRESS_VERSION}, difficulty {args.difficulty:g}{bounded}); every policy sees the same scenes. "
         "Collision-free: no contact in the episode; agents collision-free: share of agents never in "
-        "contact; all goals: every agent home; extra time to goal: last arrival minus the reference's.", "",
+        "contact; all goals: every agent home; agents home: share of agents at their goal at the end; "
+        "extra time to goal: last arrival minus the reference's.", "",
         *report_table(summaries),
         *tradeoff_figures(summaries, args.out),
         f"Failing episodes: [failures/README.md](failures/README.md) ({len(failure_lines)} written).", "",
