@@ -124,7 +124,7 @@ def ego_features(obs: np.ndarray, scales: ObsScales = ObsScales()) -> np.ndarray
     return out
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)  # eq=False: identity comparison (a NumPy field has no plain ==)
 class ObservationEncoder:
     """An observation encoding (``features``, one of :data:`FEATURES`) for one env layout.
 
