@@ -15,7 +15,7 @@ all. Per slot, SB3's conventions, as :class:`agents.vec_env.MultiAgentVecEnv` fo
   fixed team size there is no padding at all;
 * a world whose agents are all done is reset in the same step (the batched env's auto-reset).
 
-Observations are divided by ``obs_scale`` (per entry) and actions multiplied by
+Observations are encoded (``encoder``, or divided by ``obs_scale`` per entry) and actions multiplied by
 ``action_scale`` (a policy that acts in [-1, 1] with ``action_scale = accel_limit``), as the
 ``ScaleObservations`` and ``ScaleActions`` wrappers do for PettingZoo envs (tested: the same
 observations, bit for bit, as a wrapped ParallelEnv).
@@ -64,7 +64,8 @@ class BatchedVecEnv(AgentSlotVecEnv):
         if encoder is not None and encoder.dim != dim:
             raise ValueError(f"the encoder is for observations of size {encoder.dim}, the env gives {dim}")
         self.encoder = encoder
-        self.obs_scale = None if encoder is None else encoder.scale
+        #: the per-entry divisor applied, if the encoding is the fixed division (else None)
+        self.obs_scale = encoder.scale if encoder is not None and encoder.features == "scaled" else None
         if not (np.isfinite(action_scale) and action_scale > 0):
             raise ValueError(f"action_scale must be a positive number, got {action_scale!r}")
         self.action_scale = float(action_scale)

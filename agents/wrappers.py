@@ -65,7 +65,8 @@ class ScaleObservations(BaseParallelWrapper):
         if encoder.dim != dim:
             raise ValueError(f"the encoder is for observations of size {encoder.dim}, the env gives {dim}")
         self.encoder = encoder
-        self.scale = encoder.scale
+        #: the per-entry divisor applied, if the encoding is the fixed division (else None)
+        self.scale = encoder.scale if encoder.features == "scaled" else None
         self._space = gymnasium.spaces.Box(-np.inf, np.inf, (dim,), np.float32)
 
     def observation_space(self, agent: str) -> gymnasium.spaces.Box:

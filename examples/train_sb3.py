@@ -65,7 +65,7 @@ def main(argv: list[str] | None = None) -> dict:
                 seed=args.seed, device="cpu", policy_kwargs={"log_std_init": -1.0})  # fmt: skip
     base = venv.envs[0]
     # what SB3Policy ("ppo:PATH") needs to turn physical observations into the network's and back
-    adapter = {"obs_scale": base.scale.tolist(), "action_scale": base.unwrapped.accel_limit}
+    adapter = {**base.encoder.settings(), "action_scale": base.unwrapped.accel_limit}
     setattr(model, ADAPTER_ATTR, adapter)
     model.learn(timesteps)  # agent-steps: n_envs * n_agents per env step
     model.save(args.out)
