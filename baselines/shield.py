@@ -212,6 +212,7 @@ class VOShield:
         self.control_weight = positive("control_weight", control_weight)
         self.barrier, self.barrier_braking, self.barrier_delta = r.barrier, r.barrier_braking, r.barrier_delta
         self.braking_share, self.slack_urgency = r.braking_share, r.slack_urgency
+        self.urgency_time = r.urgency_time
         self.take_over_softened, self.neighbor_lookahead = r.take_over_softened, r.neighbor_lookahead
         self._builder_options = r.builder_options()
         self.quiet_accel_psd, self.passive_accel_psd = r.quiet_accel_psd, r.passive_accel_psd
@@ -392,7 +393,7 @@ class VOShield:
         """(A, K * per_neighbor) slack weights of the VO rows, neighbour-major (all 1 when off)."""
         if not self.slack_urgency:
             return np.ones((len(x0), self.max_neighbors * per_neighbor))
-        w = urgency_weights(x0[:, :2], radius, nb, self.slack_urgency)
+        w = urgency_weights(x0[:, :2], radius, nb, self.slack_urgency, x0[:, 2:], self.urgency_time)
         return np.repeat(w, per_neighbor, axis=1)
 
     def _caps(self, x0, radius, nb) -> np.ndarray:

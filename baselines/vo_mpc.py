@@ -330,7 +330,10 @@ class VOMPC(MPCBase):
     its 25 steps counts, so in a crowd most neighbours would lose their half at once), and the
     speed-and-separation cap (``braking_share`` 0.5, :func:`~baselines.vo.constraints.
     separation_speed_cap`) is a hard bound, never softened, relaxed only to what braking
-    reaches. The evidence behind each default: docs/results.md s.14.
+    reaches; with ``sight_limit`` it also holds every agent to the speed that stops it within
+    its sensing radius. When the rows cannot all be met, a neighbour's slack costs more the
+    nearer it is in distance or in time to collision (``slack_urgency``, ``urgency_time``). The
+    evidence behind each default: docs/results.md s.12 and s.14.
     """
 
     name = "vo-mpc"
@@ -392,7 +395,9 @@ class VOMPC(MPCBase):
         if self.slack_urgency > 0:
             # scale each neighbour's rows by its urgency: a softened problem then gives up the
             # constraints of far neighbours before those of near ones (its slack costs more)
-            w = urgency_weights(host[:, 0, :2], radius, nb, self.slack_urgency)
+            w = urgency_weights(
+                host[:, 0, :2], radius, nb, self.slack_urgency, host[:, 0, 2:], self.vo_settings.urgency_time
+            )
             self._row_weights = w
             G[..., 2:] *= w[:, :, None, None, None]
             rhs = rhs * w[:, :, None, None]

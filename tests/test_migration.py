@@ -119,24 +119,33 @@ def test_a_learned_policy_cell_needs_its_model(tmp_path):
     assert migrate(tmp_path, models=model.parent).migrated == {key: cell.key}
 
 
+def _drop_setting(identity: dict, name: str) -> dict:
+    """``identity`` as recorded before the setting ``name`` existed (the shield's nested too)."""
+    out = json.loads(json.dumps(identity))
+    settings = out["policy_settings"]
+    settings.get("shield", settings).pop(name)
+    return out
+
+
 def test_a_setting_added_since_is_filled_in_with_the_value_that_did_what_the_cell_did(tmp_path):
     """A schema-2 cell recorded before a setting of SETTINGS_ADDED existed migrates when the
-    setting is at its listed value, and is stale when the current code runs it otherwise."""
-    plain = Cell(EvalSpec("vo-mpc", ENV), 1, seed=3, label="t")
-    capped = Cell(EvalSpec("vo-mpc", ENV, {"sight_limit": True}), 1, seed=3, label="t")
+    current code runs the setting at its listed value, and is stale when it runs it otherwise:
+    the shield's urgency_time is 0 (as before it existed), the VO-MPC's 2 s."""
+    shielded = Cell(EvalSpec("goal+shield", ENV), 1, seed=3, label="t")
+    planner = Cell(EvalSpec("vo-mpc", ENV), 1, seed=3, label="t")
     keys = []
-    for cell in (plain, capped):
-        identity = cell.identity()
-        del identity["policy_settings"]["sight_limit"]  # as recorded before the setting existed
+    for cell in (shielded, planner):
+        identity = _drop_setting(cell.identity(), "urgency_time")
         keys.append(f"{cell.key.rsplit('_', 1)[0]}_{Cell.digest_of(identity)}")
         atomic_write_json(tmp_path / f"{keys[-1]}.spec.json", {"key": keys[-1], "identity": identity})
     report = migrate(tmp_path)
-    assert report.migrated == {keys[0]: plain.key}
-    assert "sight_limit: '<missing>' -> True" in report.stale[str(tmp_path / f"{keys[1]}.spec.json")]
-    with_key = plain.identity()
-    without = {**with_key, "policy_settings": dict(with_key["policy_settings"])}
-    del without["policy_settings"]["sight_limit"]
-    assert comparable_identity(with_key) == comparable_identity(without)
+    assert report.migrated == {keys[0]: shielded.key}
+    assert "urgency_time: '<missing>' -> 2.0" in report.stale[str(tmp_path / f"{keys[1]}.spec.json")]
+    with_key = shielded.identity()
+    assert comparable_identity(with_key) == comparable_identity(_drop_setting(with_key, "urgency_time"))
+    assert comparable_identity(planner.identity()) != comparable_identity(
+        _drop_setting(planner.identity(), "urgency_time")
+    )
 
 
 def test_committed_cells_are_what_the_current_code_computes():

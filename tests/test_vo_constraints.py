@@ -1,5 +1,5 @@
 """baselines/vo/constraints.py: neighbour gathering against a plain loop; the speed-and-separation cap
-(hand-worked cases and properties)."""
+and the slack urgency weights (hand-worked cases and properties)."""
 
 from __future__ import annotations
 
@@ -13,7 +13,7 @@ from hypothesis import strategies as st
 import vo_env
 from baselines.estimation.kalman import cv_horizon, cv_process_noise
 from baselines.lab.registry import make_policy
-from baselines.vo.constraints import NeighborSet, gather_neighbors, separation_speed_cap
+from baselines.vo.constraints import NeighborSet, gather_neighbors, separation_speed_cap, urgency_weights
 from vo_env.noise import NoiseSpec
 
 
@@ -36,6 +36,41 @@ def cap(positions, radii, vel, valid=None, braking=2.5, host_radius=0.1, floor=0
     out = separation_speed_cap(np.zeros((1, 2)), np.array([vel], float), np.array([host_radius]), nb, braking,
                                floor=floor)  # fmt: skip
     return float(out[0])
+
+
+def weights(positions, radii, velocities, host_vel=(0.0, 0.0), urgency=0.3, urgency_time=0.0):
+    nb = neighbours(positions, radii)
+    nb.mean[0, :, 0, 2:] = velocities
+    return urgency_weights(np.zeros((1, 2)), np.array([0.1]), nb, urgency, np.array([host_vel], float),
+                           urgency_time)[0]  # fmt: skip
+
+
+def test_hand_worked_urgency_weights():
+    # gaps 2.0 m (0.3 / 2 -> floor 1) and 0.1 m (0.3 / 0.1 = 3); both at rest
+    assert weights([[2.2, 0.0], [0.3, 0.0]], [0.1, 0.1], [[0, 0], [0, 0]]) == pytest.approx([1.0, 3.0])
+    # the far one closes at 2 m/s: time to collision 2.0 / 2 = 1 s, so urgency_time 2 s -> weight 2
+    w = weights([[2.2, 0.0], [0.3, 0.0]], [0.1, 0.1], [[-2, 0], [0, 0]], urgency_time=2.0)
+    assert w == pytest.approx([2.0, 3.0])
+    # the same closing speed from the host's own motion counts the same (relative velocity)
+    w = weights([[2.2, 0.0]], [0.1], [[0, 0]], host_vel=(2.0, 0.0), urgency_time=2.0)
+    assert w == pytest.approx([2.0])
+    # receding, or passing wide of the host: never meets, so only the distance weight
+    assert weights([[2.2, 0.0]], [0.1], [[2, 0]], urgency_time=2.0) == pytest.approx([1.0])
+    assert weights([[2.2, 1.0]], [0.1], [[-2, 0]], urgency_time=2.0) == pytest.approx([1.0])
+    # off (urgency_time 0): the closing neighbour is weighted by distance only
+    assert weights([[2.2, 0.0]], [0.1], [[-2, 0]]) == pytest.approx([1.0])
+    # capped at 20 however close in time
+    assert weights([[0.21, 0.0]], [0.1], [[-50, 0]], urgency_time=2.0) == pytest.approx([20.0])
+
+
+@settings(max_examples=60)
+@given(st.floats(-4, 4), st.floats(-4, 4), st.floats(-3, 3), st.floats(-3, 3), st.floats(0.1, 5))
+def test_urgency_time_only_raises_weights_within_bounds(px, py, vx, vy, urgency_time):
+    if math.hypot(px, py) < 0.25:
+        px += 1.0
+    base = weights([[px, py]], [0.1], [[vx, vy]])
+    timed = weights([[px, py]], [0.1], [[vx, vy]], urgency_time=urgency_time)
+    assert np.all(timed >= base) and np.all((1.0 <= timed) & (timed <= 20.0))
 
 
 def test_hand_worked_caps():

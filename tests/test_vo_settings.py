@@ -16,7 +16,7 @@ def test_presets_differ_where_the_planner_and_the_shield_differ():
     planner, shield = VOSettings.planner(), VOSettings.shield()
     differ = {f for f in FIELD_NAMES if getattr(planner, f) != getattr(shield, f)}
     assert differ == {"horizon", "time_horizon", "passive_position_delta", "neighbor_lookahead",
-                      "take_over_softened", "braking_share", "sight_limit", "barrier", "rho"}  # fmt: skip
+                      "take_over_softened", "braking_share", "urgency_time", "barrier", "rho"}  # fmt: skip
     assert (shield.horizon, shield.braking_share, shield.barrier) == (1, SHIELD_BRAKING_SHARE, None)
     assert VOShield().settings()["time_horizon"] == SHIELD_TIME_HORIZON
 
@@ -65,6 +65,7 @@ def test_bad_settings_are_named():
      ("quiet_accel_psd", -2.0), ("rho", 0.0), ("tracker", "kalman"), ("noise", 1.0),
      ("neighbor_lookahead", -1.0), ("take_over_softened", 1), ("braking_share", 1.5),
      ("barrier", "yes"), ("barrier_braking", 0.0), ("barrier_delta", 0.6), ("slack_urgency", -0.1),
+     ("urgency_time", -1.0),
      ("delta", 1.0), ("mode", "both"), ("time_horizon", -1.0), ("passive_time_horizon", 0.0),
      ("responsibility", 0.0), ("position_delta", 1.5)],
 )  # fmt: skip

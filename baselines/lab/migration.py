@@ -65,7 +65,10 @@ _SCHEMA1_DEPENDENT = {
 }
 #: settings added to ``Policy.settings()`` after schema 2 began, each with the value that does
 #: what the code did before the setting existed
-SETTINGS_ADDED: dict[str, Any] = {"sight_limit": False}  # the VO-MPC's; the shield had it before
+SETTINGS_ADDED: dict[str, Any] = {
+    "sight_limit": False,  # the VO-MPC's; the shield had it before
+    "urgency_time": 0.0,
+}
 _TEXT_SUFFIXES = {".json", ".md", ".yaml", ".yml", ".csv", ".txt"}
 
 

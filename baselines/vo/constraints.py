@@ -26,6 +26,7 @@ from baselines.vo.geometry import (
     collision_cone,
     kappa,
     side_normal,
+    time_to_collision,
     truncated_half_plane,
 )
 from vo_env.noise import NoiseSpec
@@ -61,6 +62,10 @@ CAP_FLOOR = 0.0
 #: Softened rows are weighted by clip(SLACK_URGENCY / gap, 1, 20) (gap: estimated surface
 #: distance, m), so a problem that cannot meet every row gives up far neighbours' rows first.
 DEFAULT_SLACK_URGENCY = 0.3  # m
+#: ... and by at least clip(URGENCY_TIME / ttc, 1, 20) (ttc: time to collision at the estimated
+#: velocities, s), so a neighbour closing fast from afar is not the first to give way (the
+#: VO-MPC's; the shield's is 0, by distance only).
+DEFAULT_URGENCY_TIME = 2.0  # s
 #: The VO-MPC constrains the K neighbours that come closest within this look-ahead (s) at their
 #: current estimated velocities, not the K nearest now: in a crowd, a fast neighbour can enter
 #: the K nearest too late to be avoided while nearer, slower ones fill the slots.
@@ -217,16 +222,32 @@ def check_slack_urgency(value: float) -> float:
     return number("slack_urgency", value, minimum=0, unit="m")
 
 
-def urgency_weights(host_pos: np.ndarray, radius: np.ndarray, nb: NeighborSet, urgency: float) -> np.ndarray:
-    """Slack weight of each neighbour's rows, ``clip(urgency / gap, 1, 20)`` (A, K).
+def urgency_weights(
+    host_pos: np.ndarray,
+    radius: np.ndarray,
+    nb: NeighborSet,
+    urgency: float,
+    host_vel: np.ndarray | None = None,
+    urgency_time: float = 0.0,
+) -> np.ndarray:
+    """Slack weight of each neighbour's rows (A, K), in [1, 20].
 
-    ``gap`` is the estimated surface distance (m, floored at 1 mm) from each host (A, 2 positions;
-    (A,) radii) to each neighbour slot now. Shared by the VO-MPC and the shield: when the rows
-    cannot all be met, violating a near neighbour's row costs up to 20 times more than a far one's.
+    ``clip(urgency / gap, 1, 20)``, where ``gap`` is the estimated surface distance (m, floored at
+    1 mm) from each host (A, 2 positions; (A,) radii) to each neighbour slot now. With
+    ``urgency_time`` > 0 (s) and the hosts' velocities ``host_vel`` (A, 2), each weight is at least
+    ``clip(urgency_time / ttc, 1, 20)``, ``ttc`` the time to collision at the current estimated
+    velocities (:func:`~baselines.vo.geometry.time_to_collision`), so a neighbour closing fast
+    from afar counts as urgent as a near one. Shared by the VO-MPC and the shield: when the rows
+    cannot all be met, violating an urgent neighbour's row costs up to 20 times more.
     """
-    d = np.linalg.norm(nb.mean[:, :, 0, :2] - host_pos[:, None, :], axis=-1)
-    gap = np.maximum(d - radius[:, None] - nb.radii, 1e-3)
-    return np.clip(urgency / gap, 1.0, 20.0)
+    rel = nb.mean[:, :, 0, :2] - host_pos[:, None, :]
+    reach = radius[:, None] + nb.radii
+    gap = np.maximum(np.linalg.norm(rel, axis=-1) - reach, 1e-3)
+    w = np.clip(urgency / gap, 1.0, 20.0)
+    if urgency_time > 0.0 and host_vel is not None:
+        ttc = time_to_collision(host_vel[:, None, :] - nb.mean[:, :, 0, 2:], rel, reach)
+        w = np.maximum(w, np.clip(urgency_time / np.maximum(ttc, 1e-3), 1.0, 20.0))
+    return w
 
 
 def speed_caps(

@@ -42,6 +42,7 @@ from baselines.vo.constraints import (
     DEFAULT_SENSING_RADIUS,
     DEFAULT_SLACK_URGENCY,
     DEFAULT_TIME_HORIZON,
+    DEFAULT_URGENCY_TIME,
     VOConstraintBuilder,
     check_braking_share,
     check_flag,
@@ -95,11 +96,13 @@ class VOSettings:
         braking_share: speed-and-separation cap as a share of the input bound (0: off).
         sight_limit: with the cap, also cap every agent, whatever it sees, at the speed that
             stops it within the sensing radius (space beyond it counts as occupied: no outrunning
-            the sensor). The shield's default: learned policies run at up to 5.7 m/s, and a
-            neighbour that appears at 2 m is then too close to avoid.
+            the sensor). On in both presets: an agent behind its reference (or a learned policy,
+            at up to 5.7 m/s) otherwise meets a neighbour that appears at 2 m too fast to avoid.
         barrier: the braking-distance barrier rows (None, shield only: on for one step).
         barrier_braking: the barrier's braking share of a_max; barrier_delta: its risk level.
         slack_urgency: m, rows weighted by clip(slack_urgency / gap, 1, 20) (0: equal).
+        urgency_time: s, and by at least clip(urgency_time / ttc, 1, 20), ttc the time to
+            collision at the estimated velocities (0, the shield's: by distance only).
         horizon: steps the QP covers (the planner's horizon; the shield: 1 one-step, more
             predictive); v_max: m/s per axis; rho: L1 slack weight (None: the QP's default).
     """
@@ -126,11 +129,12 @@ class VOSettings:
     passive_accel_psd: float | None = 0.0
     noise: NoiseSpec | None = None
     braking_share: float = DEFAULT_BRAKING_SHARE
-    sight_limit: bool = False
+    sight_limit: bool = True
     barrier: bool | None = False
     barrier_braking: float = DEFAULT_BARRIER_BRAKING
     barrier_delta: float = DEFAULT_BARRIER_DELTA
     slack_urgency: float = DEFAULT_SLACK_URGENCY
+    urgency_time: float = DEFAULT_URGENCY_TIME
     horizon: int = 25
     v_max: float = 10.0
     rho: float | None = None
@@ -156,6 +160,7 @@ class VOSettings:
         keep(self, "braking_share", check_braking_share(self.braking_share))
         keep(self, "sight_limit", check_flag("sight_limit", self.sight_limit))
         keep(self, "slack_urgency", check_slack_urgency(self.slack_urgency))
+        keep(self, "urgency_time", number("urgency_time", self.urgency_time, minimum=0, unit="s"))
         if self.barrier is not None:
             keep(self, "barrier", check_flag("barrier", self.barrier))
         keep(self, "barrier_braking", number("barrier_braking", self.barrier_braking, minimum=0, maximum=1,
@@ -217,6 +222,7 @@ class VOSettings:
             "barrier_braking": self.barrier_braking,
             "barrier_delta": self.barrier_delta,
             "slack_urgency": self.slack_urgency,
+            "urgency_time": self.urgency_time,
             "rho": self.rho,
             "v_max": self.v_max,
         }
@@ -230,18 +236,19 @@ class VOSettings:
     def shield(cls) -> VOSettings:
         """The shield's defaults: one step, cones to 1 s, the barrier, full take-over."""
         return cls(time_horizon=None, passive_position_delta=None, neighbor_lookahead=0.0,
-                   take_over_softened=True, braking_share=SHIELD_BRAKING_SHARE, sight_limit=True,
+                   take_over_softened=True, braking_share=SHIELD_BRAKING_SHARE, urgency_time=0.0,
                    barrier=None, horizon=1, rho=DEFAULT_RHO)  # fmt: skip
 
     @classmethod
     def paper(cls) -> VOSettings:
         """The paper's Problem 2 as published (only erf -> erfinv corrected): both half-planes,
         the host-only kappa, the untruncated cone, full responsibility, no radius inflation, no
-        speed cap, one Kalman filter per neighbour, the K nearest neighbours."""
+        speed cap or sight limit, one Kalman filter per neighbour, the K nearest neighbours, slack
+        weights by distance only."""
         return cls(mode="paper", kappa_cov="paper", time_horizon=float("inf"), safety_margin=0.0,
                    position_uncertainty=False, responsibility=1.0, braking_share=0.0,
                    quiet_accel_psd=None, passive_accel_psd=None, passive_position_delta=None,
-                   neighbor_lookahead=0.0)  # fmt: skip
+                   neighbor_lookahead=0.0, sight_limit=False, urgency_time=0.0)  # fmt: skip
 
     def replace(self, **options: Any) -> VOSettings:
         """These settings with the named fields changed (ValueError naming an unknown one)."""

@@ -409,6 +409,7 @@ def _time_ppo(kind: str, n_agents: int, n_worlds: int, timesteps: int, seed: int
     """End-to-end SB3 PPO on the ParallelEnv slots (``kind="parallel"``) or the batched ones."""
     import torch
     from stable_baselines3 import PPO
+    from stable_baselines3.common.logger import Logger
 
     import vo_env
     from agents.batched_vec_env import BatchedVecEnv
@@ -428,6 +429,7 @@ def _time_ppo(kind: str, n_agents: int, n_worlds: int, timesteps: int, seed: int
         venv = BatchedVecEnv(batch, observation_scale(batch.n_neighbors), batch.accel_limit)
     n_steps = max(1, 16384 // venv.num_envs)
     model = PPO("MlpPolicy", venv, n_steps=n_steps, batch_size=2048, n_epochs=10, seed=seed, device="cpu")
+    model.set_logger(Logger(folder=None, output_formats=[]))  # no SB3-<date> folder in the temp dir
     start = time.perf_counter()
     model.learn(total_timesteps=timesteps)
     seconds = time.perf_counter() - start
