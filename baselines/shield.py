@@ -75,8 +75,9 @@ corrected one satisfies them whenever that is possible at all.
 Telemetry per agent (:attr:`VOShield.last_info`): ``intervened`` (bool), ``correction``
 (``|u_safe - u_prop|``, m/s^2), ``fallback`` (bool), ``slack`` (largest row violation of the
 returned action, m/s; 0 when feasible), ``shield_ms`` (this agent's share of the batched work
-plus its own QP, ms), ``neighbors`` (constrained neighbours), ``status`` (``"pass"``,
-``"projected"``, ``"softened"``, ``"brake"``).
+plus its own QP, ms), ``qp_ms`` (its own QP alone, ms; 0 when the proposal passed),
+``neighbors`` (constrained neighbours), ``status`` (``"pass"``, ``"projected"``, ``"softened"``,
+``"brake"``).
 
 Two ways to use it: :class:`ShieldedPolicy` (a :class:`~baselines.policy.Policy` around any
 policy) and :class:`ShieldWrapper` (a PettingZoo ParallelEnv wrapper, e.g. for SB3 training).
@@ -316,6 +317,7 @@ class VOShield:
                 "fallback": bool(fallback[row]),
                 "slack": float(slack[row]),
                 "shield_ms": 1e3 * (shared / A + qp_s[row]),
+                "qp_ms": 1e3 * qp_s[row],
                 "neighbors": int(counts[row]),
                 "status": str(status[row]) if finite[row] else "brake",
             }

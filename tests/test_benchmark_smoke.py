@@ -143,6 +143,9 @@ def test_shield_benchmark_json(shield_result):
     for row in shield_result["rows"]:
         assert row["shield"]["calls"] == 20
         assert row["shield"]["agent_ms_median"] >= 0 and row["goal"]["agent_ms_median"] >= 0
+        # the QP solves are part of the filter's time, never more
+        assert row["shield"]["agent_ms_median"] >= row["in_qp"]["agent_ms_median"] >= 0
+        assert 0.0 <= row["outside_qp_share"] <= 1.0
         assert 0.0 <= row["intervention_rate"] <= 1.0
         assert 0.0 <= row["fallback_rate"] <= row["intervention_rate"]
         assert 0.0 <= row["success_rate"] <= 1.0

@@ -129,7 +129,7 @@ def test_a_safe_proposal_passes_unchanged():
         assert out[a] is u
         info = shield.last_info[a]
         assert info["neighbors"] == 1 and not info["intervened"] and not info["fallback"]
-        assert info["correction"] == 0.0 and info["shield_ms"] >= 0
+        assert info["correction"] == 0.0 and info["qp_ms"] == 0.0 and info["shield_ms"] >= 0
     # float32 proposals (as SB3 hands them over) too
     props32 = {a: u.astype(np.float32) for a, u in props.items()}
     assert all(shield.filter(props32, scene_infos([[-0.75, 0, -1, 0], [0.75, 0, 1, 0]]))[a] is u
@@ -145,6 +145,7 @@ def test_an_unsafe_proposal_is_projected_onto_the_constraint_boundary():
     out = shield.filter({"agent_0": u_prop, "agent_1": np.zeros(2)}, scene_infos([host, nb]))
     info = shield.last_info["agent_0"]
     assert info["intervened"] and info["status"] == "projected" and not info["fallback"]
+    assert info["shield_ms"] >= info["qp_ms"] > 0  # the projection, timed on its own
     g, h = reference_row(shield, noise, host, nb, u_prop)
     assert g @ u_prop < h - 1e-3  # the proposal was unsafe ...
     u = out["agent_0"]
@@ -430,7 +431,7 @@ def test_shielded_policy_merges_the_inner_policy_telemetry():
     policy.act(obs, infos)
     tele = policy.last_info["agent_0"]
     assert tele["fallback"] is False and tele["inner_fallback"] == "inner value" and tele["solve_ms"] == 1.0
-    assert {"intervened", "correction", "shield_ms"} <= set(tele)
+    assert {"intervened", "correction", "shield_ms", "qp_ms"} <= set(tele)
 
 
 # ------------------------------------------------------------------------------ env wrapper

@@ -249,8 +249,8 @@ def test_stress_command_writes_tables_and_replayable_failures(tmp_path, capsys):
 #: Stress scenes (tuning seeds, version 1) on which the VO-MPC collides at noise 1, saved as
 #: scenario files: (file, seed, collisions of each kind the replay must reproduce).
 CORPUS = [
-    ("seed28.yaml", 28, {"agent-agent": 0, "agent-mover": 2, "agent-static": 0, "mover-parked": 0}),
-    ("seed10.yaml", 10, {"agent-agent": 0, "agent-mover": 2, "agent-static": 0, "mover-parked": 0}),
+    ("seed93.yaml", 93, {"agent-agent": 0, "agent-mover": 1, "agent-static": 0, "mover-parked": 0}),
+    ("seed173.yaml", 173, {"agent-agent": 1, "agent-mover": 0, "agent-static": 0, "mover-parked": 0}),
 ]
 DATA = Path(__file__).parent / "data" / "stress"
 
@@ -267,6 +267,20 @@ def test_the_failure_corpus_is_the_stress_family_and_replays_its_failure(name, s
     np.testing.assert_array_equal(env.scenario.obstacle_velocities, saved.obstacle_velocities)
     row = run_episode(vo_env.parallel_env(scenario_file=DATA / name), make_policy("vo-mpc"), seed=seed)
     assert row["collisions_by_kind"] == kinds
+
+
+#: Tuning scenes of the corpus that the VO-MPC's time-to-collision slack weights fixed: with
+#: urgency_time=0 (weights by distance only) a mover's rows give way first and it strikes.
+URGENCY_FIXES = [("seed28.yaml", 28), ("seed10.yaml", 10)]
+
+
+@pytest.mark.parametrize("name, seed", URGENCY_FIXES)
+def test_time_to_collision_weights_fix_these_vo_mpc_failures(name, seed):
+    by_distance = make_policy("vo-mpc", urgency_time=0.0)
+    plain = run_episode(vo_env.parallel_env(scenario_file=DATA / name), by_distance, seed=seed)
+    assert plain["collisions_by_kind"]["agent-mover"] > 0
+    row = run_episode(vo_env.parallel_env(scenario_file=DATA / name), make_policy("vo-mpc"), seed=seed)
+    assert row["collisions"] == 0
 
 
 #: Unseen stress scenes (report seeds) where the one-step shield without its braking barrier

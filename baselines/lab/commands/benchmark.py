@@ -941,7 +941,8 @@ class ShieldTiming(Policy):
 
     Like ``make_policy("goal+shield")`` (:class:`~baselines.shield.ShieldedPolicy`), but
     ``goal_s`` / ``shield_s`` record the wall time (s) of the goal policy's ``act`` and of the
-    shield's ``filter`` on every step, ``live`` the agents; ``last_info`` is the shield's.
+    shield's ``filter`` on every step, ``qp_s`` the part of it inside the agents' QP solves (the
+    shield's ``qp_ms`` telemetry), ``live`` the agents; ``last_info`` is the shield's.
     """
 
     def __init__(self, goal: Policy, shield: Any) -> None:
@@ -950,6 +951,7 @@ class ShieldTiming(Policy):
         self.name = f"{goal.name}+shield"
         self.goal_s: list[float] = []
         self.shield_s: list[float] = []
+        self.qp_s: list[float] = []
         self.live: list[int] = []
 
     def reset(self, env: Any, seed: int | None = None) -> None:
@@ -966,6 +968,7 @@ class ShieldTiming(Policy):
         t2 = clock()
         self.goal_s.append(t1 - t0)
         self.shield_s.append(t2 - t1)
+        self.qp_s.append(1e-3 * sum(t["qp_ms"] for t in self.shield.last_info.values()))
         self.live.append(len(observations))
         self.last_info = self.shield.last_info
         return actions
@@ -1025,6 +1028,8 @@ def shield_benchmark(args: argparse.Namespace) -> BenchResult:
                 "scenario": envs[name].scenario.name,
                 "episodes": len(eps),
                 "shield": call_stats(p.shield_s, p.live),
+                "in_qp": call_stats(p.qp_s, p.live),
+                "outside_qp_share": 1.0 - sum(p.qp_s) / max(sum(p.shield_s), 1e-12),
                 "goal": call_stats(p.goal_s, p.live),
                 "intervention_rate": sum(ep["interventions"] or 0 for ep in eps) / max(agent_steps, 1),
                 "agent_steps": agent_steps,
@@ -1046,16 +1051,17 @@ def shield_benchmark(args: argparse.Namespace) -> BenchResult:
         for r in rows
     ]
     lines = [
-        "| variant | scenario | shield ms/agent-step median (p90) | goal policy ms/agent-step median "
-        "| shield ms/team step median | intervention rate | fallback rate | collision-free episodes "
-        "| goal rate | min distance (m) |",
-        "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|",
+        "| variant | scenario | shield ms/agent-step median (p90) | outside the QPs (share of the "
+        "shield's time) | goal policy ms/agent-step median | shield ms/team step median "
+        "| intervention rate | fallback rate | collision-free episodes | goal rate | min distance (m) |",
+        "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
     for r in rows:
         s = r["shield"]
         lines.append(
             f"| {r['variant']} (M = {r['horizon']}) | {r['scenario']} | {_fmt(s['agent_ms_median'], 4)} "
-            f"({_fmt(s['agent_ms_p90'], 4)}) | {_fmt(r['goal']['agent_ms_median'], 4)} "
+            f"({_fmt(s['agent_ms_p90'], 4)}) | {r['outside_qp_share']:.2f} "
+            f"| {_fmt(r['goal']['agent_ms_median'], 4)} "
             f"| {_fmt(s['team_ms_median'], 3)} | {r['intervention_rate']:.3f} | {r['fallback_rate']:.3f} "
             f"| {r['success_rate']:.2f} | {r['goal_rate']:.2f} | {_fmt(r['min_distance'], 3)} |"
         )
@@ -1064,7 +1070,9 @@ def shield_benchmark(args: argparse.Namespace) -> BenchResult:
         f"The goal tracker behind `VOShield(horizon=M)` (as `goal+shield`), {args.episodes} episode(s) per "
         f"variant from seed {args.seed} ({cut}), noise scale 1, episodes of the variants interleaved. "
         "ms/agent-step = wall time of `VOShield.filter` (the goal policy's `act` timed apart) / live "
-        "agents; intervention rate = agent-steps the shield changed / agent-steps; fallback rate = "
+        "agents; outside the QPs = 1 - (time inside the per-agent solves: the one-step projection, "
+        "DAQP for the predictive filter) / the filter's time, i.e. the batched NumPy work around "
+        "them; intervention rate = agent-steps the shield changed / agent-steps; fallback rate = "
         "agent-steps where no input satisfied every row (softened) / agent-steps.",
         *(target_note(t) for t in targets),
     ]
