@@ -393,7 +393,7 @@ class VOShield:
 
     def _row_weights(self, x0, radius, nb, per_neighbor: int) -> np.ndarray:
         """(A, K * per_neighbor) slack weights of the VO rows, neighbour-major (all 1 when off)."""
-        if not self.slack_urgency:
+        if not (self.slack_urgency or self.urgency_time):
             return np.ones((len(x0), self.max_neighbors * per_neighbor))
         w = urgency_weights(x0[:, :2], radius, nb, self.slack_urgency, x0[:, 2:], self.urgency_time)
         return np.repeat(w, per_neighbor, axis=1)

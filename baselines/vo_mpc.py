@@ -392,9 +392,9 @@ class VOMPC(MPCBase):
             rhs = np.concatenate([rhs, rhs_b[:, :, :, None]], axis=3)
         G = np.zeros((*normals.shape[:-1], 4))
         G[..., 2:] = normals
-        if self.slack_urgency > 0:
+        if self.slack_urgency > 0 or self.vo_settings.urgency_time > 0:
             # scale each neighbour's rows by its urgency: a softened problem then gives up the
-            # constraints of far neighbours before those of near ones (its slack costs more)
+            # constraints of neighbours far in distance and in time first (their slack costs less)
             w = urgency_weights(
                 host[:, 0, :2], radius, nb, self.slack_urgency, host[:, 0, 2:], self.vo_settings.urgency_time
             )

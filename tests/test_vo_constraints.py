@@ -73,6 +73,19 @@ def test_urgency_time_only_raises_weights_within_bounds(px, py, vx, vy, urgency_
     assert np.all(timed >= base) and np.all((1.0 <= timed) & (timed <= 20.0))
 
 
+@pytest.mark.parametrize(
+    ("slack_urgency", "urgency_time", "weighted"),
+    [(0.3, 2.0, True), (0.0, 2.0, True), (0.3, 0.0, True), (0.0, 0.0, False)],
+)
+def test_the_vo_mpc_weights_its_rows_when_either_urgency_is_on(slack_urgency, urgency_time, weighted):
+    env = vo_env.parallel_env("paper4", noise_scale=1.0)
+    policy = make_policy("vo-mpc", slack_urgency=slack_urgency, urgency_time=urgency_time)
+    obs, infos = env.reset(seed=0)
+    policy.reset(env, seed=0)
+    policy.act(obs, infos)
+    assert (policy._row_weights is not None) is weighted
+
+
 def test_hand_worked_caps():
     # straight ahead, centres 1 m apart, radii 0.1 + 0.1: gap 0.8 m -> sqrt(2 * 2.5 * 0.8) = 2 m/s
     assert cap([[1.0, 0.0]], [0.1], [1.0, 0.0]) == pytest.approx(2.0)

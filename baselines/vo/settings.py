@@ -100,7 +100,8 @@ class VOSettings:
             at up to 5.7 m/s) otherwise meets a neighbour that appears at 2 m too fast to avoid.
         barrier: the braking-distance barrier rows (None, shield only: on for one step).
         barrier_braking: the barrier's braking share of a_max; barrier_delta: its risk level.
-        slack_urgency: m, rows weighted by clip(slack_urgency / gap, 1, 20) (0: equal).
+        slack_urgency: m, rows weighted by clip(slack_urgency / gap, 1, 20) (0 with urgency_time 0:
+            equal).
         urgency_time: s, and by at least clip(urgency_time / ttc, 1, 20), ttc the time to
             collision at the estimated velocities (0, the shield's: by distance only).
         horizon: steps the QP covers (the planner's horizon; the shield: 1 one-step, more
