@@ -358,6 +358,7 @@ class VOMPC(MPCBase):
         self._barrier_q = float(ndtri(1.0 - self.barrier_delta))
         self.take_over_softened = s.take_over_softened
         self.slack_urgency, self.braking_share = s.slack_urgency, s.braking_share
+        self.urgency_time = s.urgency_time
         self._builder_options = s.builder_options()
         rows = VOConstraintBuilder(NoiseSpec(), 0.05, **self._builder_options).rows_per_neighbor
         self.rows_per_neighbor = rows + int(self.barrier)
@@ -392,11 +393,11 @@ class VOMPC(MPCBase):
             rhs = np.concatenate([rhs, rhs_b[:, :, :, None]], axis=3)
         G = np.zeros((*normals.shape[:-1], 4))
         G[..., 2:] = normals
-        if self.slack_urgency > 0 or self.vo_settings.urgency_time > 0:
+        if self.slack_urgency > 0 or self.urgency_time > 0:
             # scale each neighbour's rows by its urgency: a softened problem then gives up the
             # constraints of neighbours far in distance and in time first (their slack costs less)
             w = urgency_weights(
-                host[:, 0, :2], radius, nb, self.slack_urgency, host[:, 0, 2:], self.vo_settings.urgency_time
+                host[:, 0, :2], radius, nb, self.slack_urgency, host[:, 0, 2:], self.urgency_time
             )
             self._row_weights = w
             G[..., 2:] *= w[:, :, None, None, None]
