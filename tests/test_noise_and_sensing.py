@@ -8,7 +8,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 import vo_env
-from vo_env.noise import PAPER_W, NoiseSpec, cholesky_psd
+from vo_env.noise import PAPER_W, NoiseSpec, cholesky_psd, correlate
 from vo_env.sensing import nearest_neighbors
 from vo_env.simulator import World
 
@@ -45,6 +45,30 @@ def test_measurement_noise_covariance_matches_spec():
         _, _, _, _, infos = env.step({a: np.zeros(2) for a in env.agents})
     # 3000 samples: 3 standard errors of a velocity covariance are 3 * 0.1 / sqrt(3000) = 0.0055
     np.testing.assert_allclose(np.cov(np.array(err).T), 2.0 * PAPER_W, rtol=0.08, atol=0.0055)
+
+
+@pytest.mark.parametrize(
+    "cov",
+    [
+        PAPER_W,
+        np.diag([0.0, 0.02, 0.0, 0.3]),
+        np.zeros((4, 4)),
+        [[2, 1, 0, 0], [1, 2, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]],
+    ],
+    ids=["paper", "diagonal-with-zeros", "zero", "correlated"],
+)
+def test_correlate_is_the_matrix_product_bit_for_bit(cov):
+    """The elementwise path for diagonal factors gives exactly ``z @ L^T`` (the env's trajectories
+    and the ParallelEnv-batched equality rest on it); ``overwrite`` reuses the draws' memory."""
+    factor_t = np.ascontiguousarray(cholesky_psd(np.asarray(cov, float)).T)
+    z = np.random.default_rng(3).standard_normal((5000, 4)) * np.array([1.0, -2.0, 1e-3, 7.0])
+    expected = z @ factor_t
+    assert np.array_equal(correlate(z, factor_t), expected)
+    z_copy = z.copy()
+    out = correlate(z_copy, factor_t, overwrite=True)
+    assert np.array_equal(out, expected)
+    if np.count_nonzero(factor_t) == np.count_nonzero(np.diag(factor_t)) and np.diag(factor_t).any():
+        assert out is z_copy  # scaled in place
 
 
 def test_noise_spec_validation():

@@ -123,6 +123,22 @@ class NoiseSpec:
         )
 
 
+def correlate(z: np.ndarray, factor_t: np.ndarray, overwrite: bool = False) -> np.ndarray:
+    """``z @ factor_t`` for standard-normal draws ``z`` (..., 4) and a transposed factor (4, 4).
+
+    A diagonal factor (the paper's W, any diagonal covariance) scales each column instead: the
+    same bits as the product, whose off-diagonal terms add exact zeros, without a BLAS call (a
+    threaded one waits on a busy core); a zero factor gives zeros. Other factors use the product.
+    ``overwrite``: the result may be written into ``z`` (the caller's draws are then gone).
+    """
+    diagonal = np.diag(factor_t)
+    if np.count_nonzero(factor_t) != np.count_nonzero(diagonal):
+        return z @ factor_t
+    if not diagonal.any():
+        return np.zeros(z.shape)
+    return np.multiply(z, diagonal, out=z if overwrite else None)
+
+
 def cholesky_psd(cov: np.ndarray) -> np.ndarray:
     """A factor L with L @ L.T == cov for a PSD matrix (zeros allowed), shape like ``cov``."""
     vals, vecs = np.linalg.eigh(cov)

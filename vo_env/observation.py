@@ -10,7 +10,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from vo_env.noise import NoiseSpec
+from vo_env.noise import NoiseSpec, correlate
 
 SELF_FEATURES = 11
 NEIGHBOR_FEATURES = 6
@@ -64,10 +64,11 @@ def measure(
     safe = np.where(valid, index, 0)
     flat = (safe + (np.arange(b) * e)[:, None, None]).reshape(-1)  # slots in the (B * E) rows
     z = noise.standard_normal(rng, (b, n, k, 4))
-    states = (entities.reshape(b * e, 4)[flat] + z.reshape(-1, 4) @ factors_t[0]).reshape(b, n, k, 4)
-    own = agents + (noise.standard_normal(rng, (b, n, 4)).reshape(-1, 4) @ factors_t[1]).reshape(b, n, 4)
-    nb_radii = np.where(valid, radii.reshape(-1)[flat].reshape(b, n, k), 0.0)
-    return Measurements(own, states, valid, safe, nb_radii)
+    states = np.take(entities.reshape(b * e, 4), flat, axis=0)
+    states += correlate(z.reshape(-1, 4), factors_t[0], overwrite=True)
+    own = agents + correlate(noise.standard_normal(rng, (b, n, 4)), factors_t[1], overwrite=True)
+    nb_radii = np.where(valid, np.take(radii.reshape(-1), flat).reshape(b, n, k), 0.0)
+    return Measurements(own, states.reshape(b, n, k, 4), valid, safe, nb_radii)
 
 
 def build_observations(
@@ -96,9 +97,8 @@ def build_observations(
     obs[..., 10] = agent_radii
     if k:
         nb = obs[..., SELF_FEATURES:].reshape(b, n, k, NEIGHBOR_FEATURES)  # a view into obs
-        relative = meas.states[..., :k, :] - own[..., None, :]
-        relative[~meas.valid[..., :k]] = 0.0
-        nb[..., 0:4] = relative
+        np.subtract(meas.states[..., :k, :], own[..., None, :], out=nb[..., 0:4], casting="same_kind")
+        np.copyto(nb[..., 0:4], 0.0, where=~meas.valid[..., :k, None])
         nb[..., 4] = meas.radii[..., :k]
         nb[..., 5] = meas.valid[..., :k]
     return obs

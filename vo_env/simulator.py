@@ -15,7 +15,7 @@ from __future__ import annotations
 import numpy as np
 
 from vo_env.dynamics import DoubleIntegrator, Dynamics
-from vo_env.noise import NoiseSpec, cholesky_psd
+from vo_env.noise import NoiseSpec, cholesky_psd, correlate
 
 
 class BatchedWorld:
@@ -111,7 +111,7 @@ class BatchedWorld:
         """
         b, n = self.b, self.n
         z = self.noise.standard_normal(rng, (b, n, 4))
-        w = z.reshape(b * n, 4) @ self._process_factor_t
+        w = correlate(z.reshape(b * n, 4), self._process_factor_t, overwrite=True)
         x_next = (self.dynamics.step(self.x.reshape(b * n, 4), u.reshape(b * n, 2)) + w).reshape(b, n, 4)
         if self.frozen.any():
             np.copyto(self.x, x_next, where=~self.frozen[..., None])
