@@ -116,6 +116,7 @@ class BatchedVecEnv(AgentSlotVecEnv):
         )
         obs, rewards, terminated, truncated, info = env.step(full)
         acted = self._slots(info["acted"])
+        self.last_acted = acted
         ended = self._slots(terminated | truncated) & acted
         rewards_s = np.where(acted, self._slots(rewards), 0.0)
         self._ep_return += rewards_s

@@ -48,6 +48,9 @@ class AgentSlotVecEnv(VecEnv):
     """
 
     _actions: np.ndarray | None = None
+    #: (S,) bool, the slots whose agent acted in the last step (None before the first step);
+    #: :class:`agents.padding_free.PaddingFreePPO` trains on those only
+    last_acted: np.ndarray | None = None
     _ep_return: np.ndarray
     _ep_length: np.ndarray
     _t0: float
@@ -121,6 +124,9 @@ class MultiAgentVecEnv(AgentSlotVecEnv):
         self._ep_return = np.zeros(n_slots)
         self._ep_length = np.zeros(n_slots, dtype=np.int64)
         self._t0 = time.perf_counter()
+        #: slot-steps whose agent acted, and padding slot-steps, since construction
+        self.real_steps = 0
+        self.padding_steps = 0
         super().__init__(n_slots, obs_space, act_space)
         self._env_seeds: list[int | None] = [None] * len(self.envs)
 
@@ -163,12 +169,14 @@ class MultiAgentVecEnv(AgentSlotVecEnv):
         rewards = np.zeros(self.num_envs, dtype=np.float32)
         dones = np.ones(self.num_envs, dtype=bool)  # padding slots stay done
         infos: list[dict[str, Any]] = [{"padding": True} for _ in range(self.num_envs)]
+        acted = np.zeros(self.num_envs, dtype=bool)
         for j, env in enumerate(self.envs):
             base, idx = self._offsets[j], self._index[j]
             live = list(env.agents)
             o, r, te, tr, inf = env.step({a: actions[base + idx[a]] for a in live})
             for a in live:
                 s = base + idx[a]
+                acted[s] = True
                 info = {key: inf[a][key] for key in self.info_keys if key in inf.get(a, {})}
                 rewards[s] = r[a]
                 self._ep_return[s] += r[a]
@@ -184,6 +192,10 @@ class MultiAgentVecEnv(AgentSlotVecEnv):
                 infos[s] = info
             if not env.agents:
                 self._reset_env(j, obs, None)
+        self.last_acted = acted
+        n_real = int(acted.sum())
+        self.real_steps += n_real
+        self.padding_steps += self.num_envs - n_real
         return obs, rewards, dones, infos
 
     # ----------------------------------------------------------------- VecEnv plumbing

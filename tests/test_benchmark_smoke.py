@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import importlib.metadata
 import importlib.util
 import json
 import math
@@ -180,18 +181,23 @@ def test_sweep_benchmark_json(sweep_result):
 
 @pytest.fixture(scope="module")
 def batched_result(tmp_path_factory) -> dict:
-    command = "batched --n-agents 3 --worlds 1 4 --seconds 0.05 --train-timesteps 96 --train-worlds 2"
+    command = ("batched --n-agents 3 --worlds 1 4 --vmas-worlds 2 --seconds 0.05 --train-timesteps 96 "
+               "--train-worlds 2")  # fmt: skip
     return run_bench(tmp_path_factory, command, "| BatchedEnv | 4 |")
 
 
 def test_batched_benchmark_json(batched_result):
     assert_finite(batched_result)
     rows = batched_result["rows"]
+    vmas = importlib.metadata.version("vmas")  # in the lock's bench extra
     assert [(r["env"], r["worlds"]) for r in rows] == [
         ("ParallelEnv", 1),
         ("BatchedEnv", 1),
         ("BatchedEnv", 4),
+        (f"VMAS {vmas} simple_spread", 2),
+        (f"VMAS {vmas} navigation", 2),
     ]
+    assert [t["name"] for t in batched_result["targets"]][:2] == ["batched env", "batched env vs VMAS"]
     assert all(r["agent_steps_per_s"] > 0 for r in rows) and rows[0]["ratio"] == 1.0
     runs = batched_result["training"]
     assert [r["kind"] for r in runs] == ["parallel", "batched"] and all(r["slots"] == 6 for r in runs)

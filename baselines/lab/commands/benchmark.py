@@ -27,6 +27,7 @@ from __future__ import annotations
 import argparse
 import datetime as _dt
 import functools
+import importlib.metadata
 import json
 import math
 import multiprocessing as mp
@@ -386,6 +387,11 @@ def env_benchmark(args: argparse.Namespace) -> BenchResult:
 #: end-to-end real agent-steps/s.
 BATCHED_TARGET_RATE = 1e6
 TRAIN_TARGET_RATE = 2e4
+#: ... and the batched env's best rate against VMAS's best on the CPU, same run.
+VMAS_TARGET_RATIO = 5.0
+#: VMAS scenes timed beside it: MPE's simple_spread (no sensors: the lightest) and navigation
+#: (agents with LIDAR, goals, collisions: the closest to vo-env's task).
+VMAS_SCENARIOS = ("simple_spread", "navigation")
 
 
 def _time_batched(n_worlds: int, n_agents: int, seconds: float, seed: int) -> tuple[int, float]:
@@ -405,14 +411,48 @@ def _time_batched(n_worlds: int, n_agents: int, seconds: float, seed: int) -> tu
     return done, clock() - start
 
 
+def _time_vmas(scenario: str, n_worlds: int, n_agents: int, seconds: float, seed: int) -> tuple[int, float]:
+    """(agent-steps done, seconds) of VMAS's ``scenario`` on the CPU, B worlds of ``n_agents``,
+    zero actions, torch's default threads; VMAS resets nothing by itself, so neither does this."""
+    import torch
+    import vmas
+
+    env = vmas.make_env(scenario, num_envs=n_worlds, device="cpu", continuous_actions=True, seed=seed,
+                        n_agents=n_agents)  # fmt: skip
+    env.reset()
+    actions = [torch.zeros((n_worlds, 2)) for _ in env.agents]
+    for _ in range(3):
+        env.step(actions)
+    clock = time.perf_counter
+    start, steps = clock(), 0
+    while clock() - start < seconds:
+        env.step(actions)
+        steps += 1
+    return steps * n_worlds * len(env.agents), clock() - start
+
+
+def _torch_threads() -> int:
+    import torch
+
+    return torch.get_num_threads()
+
+
+def vmas_version() -> str | None:
+    """The installed VMAS release, or None (the bench extra installs it)."""
+    try:
+        return importlib.metadata.version("vmas")
+    except importlib.metadata.PackageNotFoundError:
+        return None
+
+
 def _time_ppo(kind: str, n_agents: int, n_worlds: int, timesteps: int, seed: int) -> dict[str, Any]:
     """End-to-end SB3 PPO on the ParallelEnv slots (``kind="parallel"``) or the batched ones."""
     import torch
-    from stable_baselines3 import PPO
     from stable_baselines3.common.logger import Logger
 
     import vo_env
     from agents.batched_vec_env import BatchedVecEnv
+    from agents.padding_free import PaddingFreePPO
     from agents.vec_env import MultiAgentVecEnv
     from agents.wrappers import ScaleActions, ScaleObservations, observation_scale
 
@@ -428,13 +468,14 @@ def _time_ppo(kind: str, n_agents: int, n_worlds: int, timesteps: int, seed: int
         batch = vo_env.batched_env("circle", n_worlds, **options)
         venv = BatchedVecEnv(batch, observation_scale(batch.n_neighbors), batch.accel_limit)
     n_steps = max(1, 16384 // venv.num_envs)
-    model = PPO("MlpPolicy", venv, n_steps=n_steps, batch_size=2048, n_epochs=10, seed=seed, device="cpu")
+    model = PaddingFreePPO("MlpPolicy", venv, n_steps=n_steps, batch_size=2048, n_epochs=10, seed=seed,
+                           device="cpu")  # fmt: skip
     model.set_logger(Logger(folder=None, output_formats=[]))  # no SB3-<date> folder in the temp dir
     start = time.perf_counter()
     model.learn(total_timesteps=timesteps)
     seconds = time.perf_counter() - start
     steps = model.num_timesteps
-    real = venv.real_steps if kind == "batched" else None
+    real = int(venv.real_steps)
     return {"kind": kind, "worlds": n_worlds, "slots": venv.num_envs, "n_steps": n_steps, "seconds": seconds,
             "slot_steps": steps, "real_steps": real, "slot_steps_per_s": steps / seconds,
             "real_steps_per_s": None if real is None else real / seconds}  # fmt: skip
@@ -452,6 +493,13 @@ def _time_ppo(kind: str, n_agents: int, n_worlds: int, timesteps: int, seed: int
         help="batch sizes B",
     ),
     arg("--seconds", type=check.cli_float(0.0, open_min=True), default=3.0, help="timed seconds per row"),
+    arg(
+        "--vmas-worlds",
+        type=check.cli_int(1, 1 << 16),
+        nargs="*",
+        default=[1024, 4096, 16384],
+        help="batch sizes of the VMAS rows (none: skip VMAS; skipped anyway if it is not installed)",
+    ),
     arg(
         "--train-timesteps",
         type=check.cli_int(0),
@@ -474,15 +522,29 @@ def batched_benchmark(args: argparse.Namespace) -> BenchResult:
         done, seconds = _time_batched(b, n, args.seconds, args.seed)
         rows.append({"env": "BatchedEnv", "worlds": b, "agent_steps_per_s": done / seconds})
         print(f"  batched B={b:<5d} {done / seconds:12,.0f} agent-steps/s", file=sys.stderr, flush=True)
+    vmas = vmas_version()
+    if vmas is not None:
+        for scenario in VMAS_SCENARIOS:
+            for b in args.vmas_worlds:
+                done, seconds = _time_vmas(scenario, b, n, args.seconds, args.seed)
+                rate = done / seconds
+                rows.append({"env": f"VMAS {vmas} {scenario}", "worlds": b, "agent_steps_per_s": rate})
+                print(f"  VMAS {scenario} B={b:<5d} {rate:12,.0f} agent-steps/s", file=sys.stderr, flush=True)
     base = rows[0]["agent_steps_per_s"]
     lines = ["| env | worlds B | agent-steps/s | vs ParallelEnv |", "|---|---:|---:|---:|"]
     for r in rows:
         r["ratio"] = r["agent_steps_per_s"] / base
         lines.append(f"| {r['env']} | {r['worlds']} | {r['agent_steps_per_s']:,.0f} | {r['ratio']:.1f}x |")
-    best = max(r["agent_steps_per_s"] for r in rows[1:]) if len(rows) > 1 else None
+    ours = [r["agent_steps_per_s"] for r in rows if r["env"] == "BatchedEnv"]
+    theirs = [r["agent_steps_per_s"] for r in rows if r["env"].startswith("VMAS")]
+    best = max(ours) if ours else None
     targets = [make_target("batched env", f">= {BATCHED_TARGET_RATE:,.0f} agent-steps/s at N = {n}",
                            None if best is None else f"{best:,.0f}",
                            None if best is None else best >= BATCHED_TARGET_RATE)]  # fmt: skip
+    if best is not None and theirs:
+        ratio = best / max(theirs)
+        targets.append(make_target("batched env vs VMAS", f">= {VMAS_TARGET_RATIO:g}x VMAS's best on the CPU",
+                                   f"{ratio:.1f}x", ratio >= VMAS_TARGET_RATIO))  # fmt: skip
     training = []
     if args.train_timesteps:
         for kind in ("parallel", "batched"):
@@ -506,15 +568,22 @@ def batched_benchmark(args: argparse.Namespace) -> BenchResult:
     notes = [
         f"Circle swap of {n} agents per world, default options (noise on, scale 1), zero actions, "
         f"{args.seconds:g} s per row; the batched env resets worlds inside the timing. Counted: agent "
-        "slots that acted. VMAS is not in the lock, so it is not timed here.",
-        "PPO: SB3 PPO, MlpPolicy, batch 2048, 10 epochs, rollouts of about 16,384 slot-steps, one torch "
+        "slots that acted. "
+        + (
+            f"VMAS {vmas} on the CPU (torch's default {_torch_threads()} threads), the same {n} agents per "
+            f"world, zero actions, no resets: {' and '.join(VMAS_SCENARIOS)}."
+            if vmas is not None and args.vmas_worlds
+            else "VMAS is not installed (the bench extra has it), so it is not timed here."
+        ),
+        "PPO: SB3 PPO with minibatches of real transitions only (agents.padding_free, as train.py), "
+        "MlpPolicy, batch 2048, 10 epochs, rollouts of about 16,384 slot-steps, one torch "
         f"thread, {args.train_worlds} worlds (ParallelEnvs behind MultiAgentVecEnv, or one BatchedEnv "
         "behind BatchedVecEnv), terminate_on_goal=False and on_collision='terminate' (train.py "
         "--hold-goal). 'Real' agent-steps exclude padding slots.",
         *[target_note(t) for t in targets],
     ]
-    config = {key: getattr(args, key) for key in ("n_agents", "worlds", "seconds", "train_timesteps",
-                                                  "train_worlds", "seed")}  # fmt: skip
+    config = {key: getattr(args, key) for key in ("n_agents", "worlds", "seconds", "vmas_worlds",
+                                                  "train_timesteps", "train_worlds", "seed")}  # fmt: skip
     data = {"config": config, "rows": rows, "training": training, "targets": targets}
     return BenchResult(data, "\n".join(lines), notes)
 

@@ -58,6 +58,7 @@ from stable_baselines3.common.logger import configure
 import vo_env
 from agents.batched_vec_env import BatchedVecEnv
 from agents.features import FEATURES, ObservationEncoder, ObsScales
+from agents.padding_free import PaddingFreePPO
 from agents.sb3_policy import ADAPTER_ATTR, trust_model_file
 from agents.vec_env import MultiAgentVecEnv
 from agents.wrappers import ScaleActions, ScaleObservations
@@ -141,6 +142,9 @@ class Args:
     max_grad_norm: float = opt(0.5, "PPO: gradient norm clip")
     target_kl: float | None = opt(None, "PPO: stop an update's epochs early beyond this KL")
     log_std_init: float = opt(-1.0, "PPO: initial log std of the Gaussian policy (normalised actions)")
+    padding_free: bool = opt(True, "PPO: minibatches of real transitions only (agents/padding_free.py); "
+                             "--no-padding-free trains on every slot-step, padding included, as SB3's PPO "
+                             "does (the shipped models made before 2026-12-18 were trained so)")  # fmt: skip
     # --- SAC
     buffer_size: int = opt(1_000_000, "SAC: replay buffer size (transitions)")
     learning_starts: int = opt(10_000, "SAC: agent-steps of random actions before learning")
@@ -384,7 +388,8 @@ def make_model(args: Args, venv: MultiAgentVecEnv | BatchedVecEnv) -> BaseAlgori
     """The SB3 model, seeded, with the adapter settings that ``SB3Policy`` needs attached."""
     arch = list(args.net_arch)
     if args.algo == "ppo":
-        model: BaseAlgorithm = PPO(
+        ppo = PaddingFreePPO if args.padding_free else PPO
+        model: BaseAlgorithm = ppo(
             "MlpPolicy", venv, learning_rate=args.learning_rate, n_steps=args.n_steps,
             batch_size=args.batch_size, n_epochs=args.n_epochs, gamma=args.gamma,
             gae_lambda=args.gae_lambda, clip_range=args.clip_range, ent_coef=args.ent_coef,
