@@ -32,6 +32,7 @@ import numpy as np
 from stable_baselines3.common.vec_env.base_vec_env import VecEnvIndices, VecEnvObs, VecEnvStepReturn
 
 from agents.features import ObservationEncoder
+from agents.residual import GoalResidual
 from agents.vec_env import AgentSlotVecEnv
 from agents.wrappers import checked_scale
 from vo_env.batched import BatchedEnv
@@ -46,6 +47,8 @@ class BatchedVecEnv(AgentSlotVecEnv):
             :func:`agents.wrappers.observation_scale`).
         action_scale: physical action = ``action_scale`` * policy action (m/s^2 per unit).
         encoder: instead of ``obs_scale``, any :class:`~agents.features.ObservationEncoder`.
+        residual: a base controller whose action (from the slot's last raw observation) is
+            added to the policy's (:mod:`agents.residual`); None: the policy's action alone.
     """
 
     def __init__(
@@ -54,8 +57,11 @@ class BatchedVecEnv(AgentSlotVecEnv):
         obs_scale: np.ndarray | None = None,
         action_scale: float = 1.0,
         encoder: ObservationEncoder | None = None,
+        residual: GoalResidual | None = None,
     ) -> None:
         self.env = env
+        self.residual = residual
+        self._raw_obs: np.ndarray | None = None  # (B, N, D) the last observations, unencoded
         dim = env.single_observation_space.shape[0]
         if encoder is not None and obs_scale is not None:
             raise ValueError("give BatchedVecEnv an obs_scale or an encoder, not both")
@@ -99,6 +105,7 @@ class BatchedVecEnv(AgentSlotVecEnv):
 
     def reset(self) -> VecEnvObs:
         obs, _ = self.env.reset(seed=self._seed)
+        self._raw_obs = obs
         self._seed = None
         self._ep_return[:] = 0.0
         self._ep_length[:] = 0
@@ -114,7 +121,10 @@ class BatchedVecEnv(AgentSlotVecEnv):
         full[self.slot_world, self.slot_agent] = (
             np.asarray(actions, dtype=np.float64).reshape(self.num_envs, 2) * self.action_scale
         )
+        if self.residual is not None and self._raw_obs is not None:
+            full += self.residual.base(self._raw_obs)  # slots that do not act are zeroed by the env
         obs, rewards, terminated, truncated, info = env.step(full)
+        self._raw_obs = obs
         acted = self._slots(info["acted"])
         self.last_acted = acted
         ended = self._slots(terminated | truncated) & acted

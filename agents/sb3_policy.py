@@ -35,6 +35,7 @@ from typing import Any
 import numpy as np
 
 from agents.features import ObservationEncoder
+from agents.residual import GoalResidual
 from baselines.policy import Policy
 
 ADAPTER_ATTR = "vo_adapter"
@@ -171,6 +172,8 @@ class SB3Policy(Policy):
         #: how observations are encoded for the network (None: as the env gives them)
         self.encoder = ObservationEncoder.from_settings(adapter, self.obs_dim)
         self.action_scale: float | None = adapter.get("action_scale")
+        #: the base controller the model's actions are added to (None: actions are the inputs)
+        self.residual = GoalResidual.from_settings(adapter)
         space = self.model.action_space
         self._unit_box = bool(np.allclose(space.low, -1.0) and np.allclose(space.high, 1.0))
         self._scale = float(self.action_scale) if self.action_scale is not None else 1.0
@@ -192,9 +195,11 @@ class SB3Policy(Policy):
         agents = list(observations)
         if not agents:
             return {}
-        batch = np.stack([np.asarray(observations[a], dtype=np.float32) for a in agents])
-        if self.encoder is not None:
-            batch = self.encoder(batch)
+        raw = np.stack([np.asarray(observations[a], dtype=np.float32) for a in agents])
+        batch = raw if self.encoder is None else self.encoder(raw)
         actions, _ = self.model.predict(batch, deterministic=True)
-        u = self.clip(np.asarray(actions, dtype=np.float64).reshape(len(agents), 2) * self._scale)
+        u = np.asarray(actions, dtype=np.float64).reshape(len(agents), 2) * self._scale
+        if self.residual is not None:
+            u = u + self.residual.base(raw)
+        u = self.clip(u)
         return dict(zip(agents, u, strict=True))

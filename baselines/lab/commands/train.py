@@ -59,6 +59,7 @@ import vo_env
 from agents.batched_vec_env import BatchedVecEnv
 from agents.features import FEATURES, ObservationEncoder, ObsScales
 from agents.padding_free import PaddingFreePPO
+from agents.residual import RESIDUAL_BASES, ResidualActions, make_residual
 from agents.sb3_policy import ADAPTER_ATTR, trust_model_file
 from agents.vec_env import MultiAgentVecEnv
 from agents.wrappers import ScaleActions, ScaleObservations
@@ -124,6 +125,9 @@ class Args:
     obs_length_scale: float = opt(ObsScales.length, "observation scale of lengths, m")
     obs_velocity_scale: float = opt(ObsScales.velocity, "observation scale of velocities, m/s")
     obs_radius_scale: float = opt(ObsScales.radius, "observation scale of radii, m")
+    residual: str = opt("none", "'goal': the policy's action is added to the goal tracker's (residual "
+                        "learning, agents/residual.py; the model applies it at inference too); 'none': "
+                        "the action is the acceleration", choices=RESIDUAL_BASES)  # fmt: skip
     shield: bool = opt(False, "train with the VO safety shield (baselines.shield.ShieldWrapper) in the loop")
     intervention_penalty: float = opt(0.0, "with --shield: reward minus this times the shield's correction "
                                       "(m/s^2) whenever it intervenes (ShieldWrapper)")  # fmt: skip
@@ -320,6 +324,9 @@ def make_env_fn(
         env: ParallelEnv = vo_env.parallel_env(**env_options(args, training=True, scene=scene))
         if env_wrapper is not None:
             env = env_wrapper(env)
+        residual = make_residual(args.residual)
+        if residual is not None:
+            env = ResidualActions(env, residual)
         env = ScaleActions(env)
         return ScaleObservations(env, encoder=observation_encoder(args, env.unwrapped.n_neighbors))
 
@@ -343,7 +350,9 @@ def make_vec_env(args: Args, env_wrapper: EnvWrapper | None = None) -> MultiAgen
         if args.difficulty:
             batch.set_world_options(world_options(args, args.difficulty[0]))
         encoder = observation_encoder(args, batch.n_neighbors)
-        return BatchedVecEnv(batch, action_scale=batch.accel_limit, encoder=encoder)
+        return BatchedVecEnv(
+            batch, action_scale=batch.accel_limit, encoder=encoder, residual=make_residual(args.residual)
+        )
     fns = [make_env_fn(args, env_wrapper, scenes[j % len(scenes)]) for j in range(args.n_envs)]
     return MultiAgentVecEnv(fns)
 
@@ -416,8 +425,15 @@ def make_model(args: Args, venv: MultiAgentVecEnv | BatchedVecEnv) -> BaseAlgori
         "env_options": env_options(args, training=True),
         "scenes": [env_options(args, training=True, scene=sc) for sc in scene_list(args)],
         "shield": args.shield,
+        **residual_settings(args),
     })  # fmt: skip
     return model
+
+
+def residual_settings(args: Args) -> dict[str, Any]:
+    """The adapter entries of ``--residual`` (none without a base)."""
+    residual = make_residual(args.residual)
+    return {} if residual is None else residual.settings()
 
 
 # ------------------------------------------------------------------------------ evaluation
