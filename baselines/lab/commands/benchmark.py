@@ -46,6 +46,7 @@ from typing import Any
 import numpy as np
 
 from agents.sb3_policy import TRUST_FLAG_HELP, trust_all_models
+from baselines.lab.episodes import one_blas_thread
 from baselines.lab.provenance import machine_info, usable_cores
 from baselines.policy import Policy
 from vo_env import validation as check
@@ -413,10 +414,21 @@ def _time_batched(n_worlds: int, n_agents: int, seconds: float, seed: int) -> tu
 
 def _time_vmas(scenario: str, n_worlds: int, n_agents: int, seconds: float, seed: int) -> tuple[int, float]:
     """(agent-steps done, seconds) of VMAS's ``scenario`` on the CPU, B worlds of ``n_agents``,
-    zero actions, torch's default threads; VMAS resets nothing by itself, so neither does this."""
+    zero actions, one torch thread (the NumPy env's rows run with one BLAS thread); VMAS resets
+    nothing by itself, so neither does this."""
     import torch
     import vmas
 
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        return _step_vmas(vmas, torch, scenario, n_worlds, n_agents, seconds, seed)
+    finally:
+        torch.set_num_threads(threads)
+
+
+def _step_vmas(vmas: Any, torch: Any, scenario: str, n_worlds: int, n_agents: int, seconds: float,
+               seed: int) -> tuple[int, float]:  # fmt: skip
     env = vmas.make_env(scenario, num_envs=n_worlds, device="cpu", continuous_actions=True, seed=seed,
                         n_agents=n_agents)  # fmt: skip
     env.reset()
@@ -429,12 +441,6 @@ def _time_vmas(scenario: str, n_worlds: int, n_agents: int, seconds: float, seed
         env.step(actions)
         steps += 1
     return steps * n_worlds * len(env.agents), clock() - start
-
-
-def _torch_threads() -> int:
-    import torch
-
-    return torch.get_num_threads()
 
 
 def vmas_version() -> str | None:
@@ -489,7 +495,7 @@ def _time_ppo(kind: str, n_agents: int, n_worlds: int, timesteps: int, seed: int
         "--worlds",
         type=check.cli_int(1, 1 << 16),
         nargs="+",
-        default=[1, 64, 256, 1024],
+        default=[1, 64, 256, 1024, 4096],
         help="batch sizes B",
     ),
     arg("--seconds", type=check.cli_float(0.0, open_min=True), default=3.0, help="timed seconds per row"),
@@ -519,7 +525,8 @@ def batched_benchmark(args: argparse.Namespace) -> BenchResult:
     done, seconds = time_env_steps(env, fixed_actions(env), 10**9, args.seconds)
     rows = [{"env": "ParallelEnv", "worlds": 1, "agent_steps_per_s": done * n / seconds}]
     for b in args.worlds:
-        done, seconds = _time_batched(b, n, args.seconds, args.seed)
+        with one_blas_thread():
+            done, seconds = _time_batched(b, n, args.seconds, args.seed)
         rows.append({"env": "BatchedEnv", "worlds": b, "agent_steps_per_s": done / seconds})
         print(f"  batched B={b:<5d} {done / seconds:12,.0f} agent-steps/s", file=sys.stderr, flush=True)
     vmas = vmas_version()
@@ -570,8 +577,9 @@ def batched_benchmark(args: argparse.Namespace) -> BenchResult:
         f"{args.seconds:g} s per row; the batched env resets worlds inside the timing. Counted: agent "
         "slots that acted. "
         + (
-            f"VMAS {vmas} on the CPU (torch's default {_torch_threads()} threads), the same {n} agents per "
-            f"world, zero actions, no resets: {' and '.join(VMAS_SCENARIOS)}."
+            f"VMAS {vmas} on the CPU, the same {n} agents per world, zero actions, no resets: "
+            f"{' and '.join(VMAS_SCENARIOS)}. One core each: one torch thread for VMAS, one BLAS "
+            "thread for the batched env."
             if vmas is not None and args.vmas_worlds
             else "VMAS is not installed (the bench extra has it), so it is not timed here."
         ),
