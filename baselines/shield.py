@@ -206,6 +206,9 @@ class VOShield:
     ) -> None:
         require_solver("daqp", "the VO shield")
         s = (settings if settings is not None else VOSettings.shield()).replace(**options)
+        if s.escape:
+            raise ValueError("escape=True is the VO-MPC's (it compares planned trajectories); the shield "
+                             "has no plan to compare")  # fmt: skip
         self.vo_settings = s
         r = s.resolved()
         self._resolved = r

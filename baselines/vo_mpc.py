@@ -53,6 +53,7 @@ from baselines.vo.constraints import (
     speed_caps,
     urgency_weights,
 )
+from baselines.vo.escape import escape_candidates, predicted_clearance
 from baselines.vo.neighbors import NeighborPipeline
 from baselines.vo.settings import VOSettings
 from vo_env.noise import NoiseSpec
@@ -239,6 +240,7 @@ class MPCBase(Policy):
             batch.append(self._pack(x0[row], xref[row], G[row, m].reshape(-1, 4), h[row, m].reshape(-1),
                                     step[m].reshape(-1), slack[m].reshape(-1), i, cap))  # fmt: skip
         solutions = self._solver.solve_batch(batch)
+        escapes = self._escapes(x0, radius, nb, solutions)  # row -> (plan, inputs) to follow instead
 
         actions, info = {}, {}
         counts = valid.sum(axis=1)
@@ -253,9 +255,10 @@ class MPCBase(Policy):
                 self.plans.pop(i, None)
                 self.inputs.pop(i, None)
             else:
-                u = sol.u[0]
-                self.plans[i] = sol.x
-                self.inputs[i] = sol.u
+                plan, inputs = escapes.get(row, (sol.x, sol.u))
+                u = inputs[0]
+                self.plans[i] = plan
+                self.inputs[i] = inputs
             actions[a] = self.clip(np.asarray(u, dtype=float))
             info[a] = {
                 "solve_ms": 1e3 * sol.solve_time,
@@ -263,6 +266,7 @@ class MPCBase(Policy):
                 "fallback": fallback,
                 "slack": self._max_slack(sol.slack, row, per_slot),
                 "neighbors": int(counts[row]),
+                "escape": row in escapes,
             }
         self.last_info = info
         if self.take_over_softened:  # remember who was softened, for the next step
@@ -294,6 +298,10 @@ class MPCBase(Policy):
     def _speed_caps(self, x0: np.ndarray, radius: np.ndarray, nb) -> np.ndarray | None:
         """(A,) per-axis speed caps of the plans (m/s, ``inf``: none), or None for no caps."""
         return None
+
+    def _escapes(self, x0: np.ndarray, radius: np.ndarray, nb, solutions: list) -> dict[int, tuple]:
+        """Rows whose softened plan is replaced: row -> ((N+1, 4) plan, (N, 2) inputs). None here."""
+        return {}
 
     def _max_slack(self, slack: np.ndarray, row: int, per_slot: int) -> float:
         """Largest constraint violation of the solution in m/s (row weights undone)."""
@@ -380,6 +388,26 @@ class VOMPC(MPCBase):
         self.builder = VOConstraintBuilder(self.noise, self.dt, **self._builder_options)
         n_entities = env.scenario.n_agents + env.scenario.n_obstacles
         self.builder.reset(env.scenario.n_agents, n_entities)
+
+    def _escapes(self, x0, radius, nb, solutions):
+        """With ``escape``: for every usable softened plan, the best of it and the escape candidates
+        by predicted clearance over the horizon (:mod:`baselines.vo.escape`), if a candidate wins."""
+        if not self.vo_settings.escape:
+            return {}
+        per_slot = self.separate_slack_steps + 1
+        rows = [row for row, sol in enumerate(solutions)
+                if sol.ok and usable_solution(sol.u, sol.x, self.horizon, self.accel_limit)
+                and self._max_slack(sol.slack, row, per_slot) > SOFTENED_SLACK]  # fmt: skip
+        if not rows:
+            return {}
+        r = np.array(rows)
+        cand_x, cand_u = escape_candidates(x0[r], self.horizon, self.dt, self.accel_limit)
+        plans = np.stack([solutions[row].x for row in rows])[:, None]  # (R, 1, N+1, 4)
+        positions = np.concatenate([plans, cand_x], axis=1)[..., :2]
+        clearance = predicted_clearance(positions, radius[r], nb.take(r))
+        best = clearance.argmax(axis=1)  # ties keep the QP's plan (index 0)
+        return {row: (cand_x[j, best[j] - 1], cand_u[j, best[j] - 1])
+                for j, row in enumerate(rows) if best[j] > 0}  # fmt: skip
 
     def _speed_caps(self, x0, radius, nb):
         sight = self.sensing_radius if self.vo_settings.sight_limit else None

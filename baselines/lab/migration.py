@@ -68,6 +68,7 @@ _SCHEMA1_DEPENDENT = {
 SETTINGS_ADDED: dict[str, Any] = {
     "sight_limit": False,  # the VO-MPC's; the shield had it before
     "urgency_time": 0.0,
+    "escape": False,
 }
 _TEXT_SUFFIXES = {".json", ".md", ".yaml", ".yml", ".csv", ".txt"}
 

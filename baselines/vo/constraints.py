@@ -101,6 +101,11 @@ class NeighborSet:
     radii: np.ndarray
     active: np.ndarray
 
+    def take(self, rows: np.ndarray) -> NeighborSet:
+        """The neighbour sets of the hosts in ``rows`` (an index array into A)."""
+        return NeighborSet(self.ids[rows], self.valid[rows], self.mean[rows], self.pos_cov[rows],
+                           self.vel_cov[rows], self.radii[rows], self.active[rows])  # fmt: skip
+
     @property
     def counts(self) -> np.ndarray:
         return self.valid.sum(axis=1)

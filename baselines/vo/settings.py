@@ -106,6 +106,9 @@ class VOSettings:
             collision at the estimated velocities (0, the shield's: by distance only).
         horizon: steps the QP covers (the planner's horizon; the shield: 1 one-step, more
             predictive); v_max: m/s per axis; rho: L1 slack weight (None: the QP's default).
+        escape: VO-MPC only: a softened plan is compared with sampled escape manoeuvres by their
+            predicted clearance over the horizon and the best is followed
+            (:mod:`baselines.vo.escape`).
     """
 
     delta: float = 0.1
@@ -139,6 +142,7 @@ class VOSettings:
     horizon: int = 25
     v_max: float = 10.0
     rho: float | None = None
+    escape: bool = False
 
     def __post_init__(self) -> None:
         """Check every field (ValueError naming a wrong one); numbers are kept as floats."""
@@ -160,6 +164,7 @@ class VOSettings:
         keep(self, "take_over_softened", check_flag("take_over_softened", self.take_over_softened))
         keep(self, "braking_share", check_braking_share(self.braking_share))
         keep(self, "sight_limit", check_flag("sight_limit", self.sight_limit))
+        keep(self, "escape", check_flag("escape", self.escape))
         keep(self, "slack_urgency", check_slack_urgency(self.slack_urgency))
         keep(self, "urgency_time", number("urgency_time", self.urgency_time, minimum=0, unit="s"))
         if self.barrier is not None:
@@ -226,6 +231,7 @@ class VOSettings:
             "urgency_time": self.urgency_time,
             "rho": self.rho,
             "v_max": self.v_max,
+            "escape": self.escape,
         }
 
     @classmethod

@@ -1,0 +1,77 @@
+"""Escape plans: when the VO rows cannot all be met, compare the softened plan with sampled escapes.
+
+A softened VO-MPC plan is linearised around the previous plan, so toward a neighbour that will
+not turn away (a mover) it can keep asking for the impossible while the neighbour arrives. The
+escape check scores the softened plan and a small family of escape manoeuvres by one number,
+the smallest predicted surface gap to any neighbour over the horizon (neighbours follow their
+predicted means: movers and static discs their constant-velocity tracks), and the host follows
+the candidate with the largest. Rule: the executed plan's predicted clearance over the horizon is
+never smaller than that of the softened QP plan, nor of any candidate.
+
+Candidates (``n_directions`` + 1 of them), each from the measured state over the planner's N steps:
+
+* brake: full braking along the velocity until stopped, then hold;
+* flee toward direction ``theta_c = 2 pi c / n_directions``: full input along ``theta_c`` (the
+  box's per-axis bound, scaled so the larger axis is at it) until the speed reaches
+  ``escape_speed``, then hold that velocity.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from baselines.vo.constraints import NeighborSet
+
+#: Escape directions sampled around the circle.
+N_DIRECTIONS = 16
+#: m/s, the speed a fleeing candidate stops accelerating at.
+ESCAPE_SPEED = 2.0
+
+
+def escape_candidates(
+    x0: np.ndarray, horizon: int, dt: float, u_max: float, n_directions: int = N_DIRECTIONS,
+    escape_speed: float = ESCAPE_SPEED,
+) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+    """Candidate trajectories and inputs of hosts in states ``x0`` (A, 4).
+
+    Returns:
+        ``(x, u)``: (A, C, N+1, 4) states (step 0 = ``x0``) and (A, C, N, 2) inputs (m/s^2), with
+        C = ``n_directions`` + 1 (brake first). Exact double-integrator steps with ZOH.
+    """
+    a_count = x0.shape[0]
+    theta = 2.0 * np.pi * np.arange(n_directions) / n_directions
+    dirs = np.stack([np.cos(theta), np.sin(theta)], axis=-1)
+    dirs = dirs / np.abs(dirs).max(axis=-1, keepdims=True)  # the box's corner or side
+    c_count = n_directions + 1
+    x = np.empty((a_count, c_count, horizon + 1, 4))
+    u = np.empty((a_count, c_count, horizon, 2))
+    x[:, :, 0] = x0[:, None, :]
+    for k in range(horizon):
+        v = x[:, :, k, 2:]
+        speed = np.linalg.norm(v, axis=-1, keepdims=True)
+        # brake: the input that stops within this step if it can, else full braking
+        brake = np.clip(-v / dt, -u_max, u_max)
+        flee = u_max * np.broadcast_to(dirs[None], (a_count, n_directions, 2))
+        flee = np.where(speed[:, 1:] >= escape_speed, 0.0, flee)
+        step_u = np.concatenate([brake[:, :1], flee], axis=1)
+        u[:, :, k] = step_u
+        x[:, :, k + 1, 2:] = v + dt * step_u
+        x[:, :, k + 1, :2] = x[:, :, k, :2] + dt * v + 0.5 * dt * dt * step_u
+    return x, u
+
+
+def predicted_clearance(positions: np.ndarray, radius: np.ndarray, nb: NeighborSet) -> np.ndarray:
+    """Smallest predicted surface gap (m) of each host trajectory to any valid neighbour.
+
+    Args:
+        positions: (A, C, N+1, 2) host positions of C trajectories per host, steps 0..N.
+        radius: (A,) host radii, m. nb: the hosts' neighbours, predicted over the same steps.
+
+    Returns:
+        (A, C) gaps in m (negative: a predicted overlap; ``inf`` with no neighbour).
+    """
+    offset = positions[:, :, None, :, :] - nb.mean[:, None, :, :, :2]  # (A, C, K, N+1, 2)
+    dist = np.sqrt(np.einsum("ackni,ackni->ackn", offset, offset))
+    gap = dist - (radius[:, None, None, None] + nb.radii[:, None, :, None])
+    gap = np.where(nb.valid[:, None, :, None], gap, np.inf)
+    return gap.min(axis=(2, 3), initial=np.inf)

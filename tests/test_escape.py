@@ -1,0 +1,88 @@
+"""Escape plans of the VO-MPC: the candidates, the clearance score and the planner's use of them."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import vo_env
+from baselines.lab.episodes import run_episode
+from baselines.lab.registry import make_policy
+from baselines.shield import VOShield
+from baselines.vo.constraints import NeighborSet
+from baselines.vo.escape import ESCAPE_SPEED, escape_candidates, predicted_clearance
+from baselines.vo_mpc import VOMPC
+from vo_env.dynamics import DoubleIntegrator
+
+DT, U_MAX, N = 0.05, 5.0, 25
+
+
+def _one_neighbour(track: np.ndarray, radius: float) -> NeighborSet:
+    """One host, one neighbour following ``track`` (N+1, 4)."""
+    return NeighborSet(ids=np.array([[1]]), valid=np.array([[True]]), mean=track[None, None],
+                       pos_cov=np.zeros((1, 1, 2, 2)), vel_cov=np.zeros((1, 1, N, 2, 2)),
+                       radii=np.array([[radius]]), active=np.array([[False]]))  # fmt: skip
+
+
+def test_candidates_follow_the_dynamics_brake_to_rest_and_flee_to_the_escape_speed():
+    x0 = np.array([[0.0, 0.0, 1.0, 0.0]])
+    x, u = escape_candidates(x0, N, DT, U_MAX, n_directions=4)
+    assert x.shape == (1, 5, N + 1, 4) and u.shape == (1, 5, N, 2)
+    dyn = DoubleIntegrator(DT)
+    for c in range(5):
+        for k in range(N):
+            np.testing.assert_allclose(
+                x[0, c, k + 1], dyn.step(x[0, c, k][None], u[0, c, k][None])[0], atol=1e-12
+            )
+    assert np.abs(u).max() <= U_MAX + 1e-12
+    # brake: 1 m/s at 5 m/s^2 stops after 0.2 s (4 steps), 0.1 m further on, and stays there
+    np.testing.assert_allclose(x[0, 0, 4:, 2:], 0.0, atol=1e-12)
+    np.testing.assert_allclose(x[0, 0, -1, :2], [0.1, 0.0], atol=1e-12)
+    # flee backwards (theta = pi): brakes, reverses, stops accelerating at the escape speed
+    back = x[0, 3]
+    assert back[-1, 2] == pytest.approx(-ESCAPE_SPEED, abs=U_MAX * DT)
+    assert np.all(np.linalg.norm(back[:, 2:], axis=1) <= ESCAPE_SPEED + U_MAX * DT + 1e-12)
+
+
+def test_clearance_is_the_smallest_predicted_surface_gap():
+    # a static disc of radius 0.2 m at (1, 0); the host (radius 0.1 m) passes at y = 0.5 m
+    track = np.tile([1.0, 0.0, 0.0, 0.0], (N + 1, 1))
+    px = np.linspace(-0.5, 2.0, N + 1)  # passes x = 1 exactly (step 0.1 m)
+    host = np.stack([px, np.full(N + 1, 0.5)], axis=-1)[None, None]  # (1, 1, N+1, 2)
+    gap = predicted_clearance(host, np.array([0.1]), _one_neighbour(track, 0.2))
+    assert gap.shape == (1, 1) and gap[0, 0] == pytest.approx(0.5 - 0.3)
+    # an empty slot never counts
+    nb = _one_neighbour(track, 0.2)
+    nb.valid[:] = False
+    assert predicted_clearance(host, np.array([0.1]), nb)[0, 0] == np.inf
+
+
+def test_the_best_candidate_dodges_a_mover_head_on():
+    # host at rest, a 0.2 m mover coming at 1.5 m/s from 1 m ahead: braking in place is struck,
+    # the best flee direction clears it
+    mover = np.zeros((N + 1, 4))
+    mover[:, 0] = 1.0 - 1.5 * DT * np.arange(N + 1)
+    mover[:, 2] = -1.5
+    x, _ = escape_candidates(np.zeros((1, 4)), N, DT, U_MAX)
+    gap = predicted_clearance(x[..., :2], np.array([0.2]), _one_neighbour(mover, 0.2))[0]
+    assert gap[0] < 0 < gap.max()  # brake: struck; some escape: clear
+
+
+def test_escape_is_the_planners_option_only():
+    assert VOMPC().settings()["escape"] is False
+    assert VOMPC(escape=True).settings()["escape"] is True
+    with pytest.raises(ValueError, match="escape=True is the VO-MPC's"):
+        VOShield(escape=True)
+    with pytest.raises(ValueError, match="escape"):
+        VOMPC(escape="yes")
+
+
+def test_a_parked_agent_escapes_a_mover_group_that_struck_it_before():
+    """Tuning seed 489 (4 agents, 5 movers): a group of three movers at 1.2-1.3 m/s converges on
+    a slow agent; without escapes its rows are infeasible from 0.6 m and it is struck."""
+    env = vo_env.parallel_env("stress", noise_scale=1.0)
+    plain = run_episode(env, make_policy("vo-mpc"), 489)
+    escaping = make_policy("vo-mpc", escape=True)
+    result = run_episode(env, escaping, 489)
+    assert plain["collisions_by_kind"]["agent-mover"] > 0
+    assert result["success"] and result["agents_at_goal"] == result["n_agents"]
