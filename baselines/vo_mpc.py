@@ -35,6 +35,7 @@ shifted by one step (or brakes, if there is none) and reports ``fallback=True``.
 
 from __future__ import annotations
 
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
@@ -53,7 +54,7 @@ from baselines.vo.constraints import (
     speed_caps,
     urgency_weights,
 )
-from baselines.vo.escape import escape_candidates, predicted_clearance
+from baselines.vo.escape import choose_escape, escape_candidates, predicted_clearance
 from baselines.vo.neighbors import NeighborPipeline
 from baselines.vo.settings import VOSettings
 from vo_env.noise import NoiseSpec
@@ -226,21 +227,9 @@ class MPCBase(Policy):
         nb = self.neighbors.step(hosts, x0, [infos[a]["neighbors"] for a in agents])
         host = self._host_predictions(hosts, x0)
         self._row_weights = None  # (A, K) set by _rows when it scales the rows
-        G, h, valid = self._rows(hosts, host, radius, nb)  # (A, K, N, S, 4), (A, K, N, S), (A, K)
         caps = self._speed_caps(x0, radius, nb)  # (A,) m/s per axis, or None
-        S = G.shape[3]
-        step = np.broadcast_to(np.arange(1, N + 1)[None, :, None], (self.max_neighbors, N, S))
-        per = self.separate_slack_steps + 1  # slacks per neighbour slot
-        own = np.minimum(np.arange(N), self.separate_slack_steps)  # step k-1 -> its slack in the slot
-        slack = np.broadcast_to((np.arange(self.max_neighbors)[:, None] * per + own)[:, :, None], step.shape)
-        batch = []
-        for row, i in enumerate(hosts.tolist()):
-            m = valid[row]
-            cap = None if caps is None or not np.isfinite(caps[row]) else float(caps[row])
-            batch.append(self._pack(x0[row], xref[row], G[row, m].reshape(-1, 4), h[row, m].reshape(-1),
-                                    step[m].reshape(-1), slack[m].reshape(-1), i, cap))  # fmt: skip
-        solutions = self._solver.solve_batch(batch)
-        escapes = self._escapes(x0, radius, nb, solutions)  # row -> (plan, inputs) to follow instead
+        solutions, valid = self._plan(hosts, x0, xref, host, radius, nb, caps)
+        escaped = self._escape(hosts, x0, xref, radius, nb, caps, solutions)  # rows re-planned
 
         actions, info = {}, {}
         counts = valid.sum(axis=1)
@@ -255,10 +244,9 @@ class MPCBase(Policy):
                 self.plans.pop(i, None)
                 self.inputs.pop(i, None)
             else:
-                plan, inputs = escapes.get(row, (sol.x, sol.u))
-                u = inputs[0]
-                self.plans[i] = plan
-                self.inputs[i] = inputs
+                u = sol.u[0]
+                self.plans[i] = sol.x
+                self.inputs[i] = sol.u
             actions[a] = self.clip(np.asarray(u, dtype=float))
             info[a] = {
                 "solve_ms": 1e3 * sol.solve_time,
@@ -266,7 +254,7 @@ class MPCBase(Policy):
                 "fallback": fallback,
                 "slack": self._max_slack(sol.slack, row, per_slot),
                 "neighbors": int(counts[row]),
-                "escape": row in escapes,
+                "escape": row in escaped,
             }
         self.last_info = info
         if self.take_over_softened:  # remember who was softened, for the next step
@@ -299,9 +287,27 @@ class MPCBase(Policy):
         """(A,) per-axis speed caps of the plans (m/s, ``inf``: none), or None for no caps."""
         return None
 
-    def _escapes(self, x0: np.ndarray, radius: np.ndarray, nb, solutions: list) -> dict[int, tuple]:
-        """Rows whose softened plan is replaced: row -> ((N+1, 4) plan, (N, 2) inputs). None here."""
-        return {}
+    def _plan(self, hosts, x0, xref, host, radius, nb, caps) -> tuple[list, np.ndarray]:
+        """Rows around the host predictions ``host`` (A, N+1, 4), then one QP per host:
+        (solutions, (A, K) slot mask)."""
+        N = self.horizon
+        G, h, valid = self._rows(hosts, host, radius, nb)  # (A, K, N, S, 4), (A, K, N, S), (A, K)
+        S = G.shape[3]
+        step = np.broadcast_to(np.arange(1, N + 1)[None, :, None], (self.max_neighbors, N, S))
+        per = self.separate_slack_steps + 1  # slacks per neighbour slot
+        own = np.minimum(np.arange(N), self.separate_slack_steps)  # step k-1 -> its slack in the slot
+        slack = np.broadcast_to((np.arange(self.max_neighbors)[:, None] * per + own)[:, :, None], step.shape)
+        batch = []
+        for row, i in enumerate(hosts.tolist()):
+            m = valid[row]
+            cap = None if caps is None or not np.isfinite(caps[row]) else float(caps[row])
+            batch.append(self._pack(x0[row], xref[row], G[row, m].reshape(-1, 4), h[row, m].reshape(-1),
+                                    step[m].reshape(-1), slack[m].reshape(-1), i, cap))  # fmt: skip
+        return self._solver.solve_batch(batch), valid
+
+    def _escape(self, hosts, x0, xref, radius, nb, caps, solutions: list) -> set[int]:
+        """Rows whose plan was replaced in ``solutions`` by an escape re-plan (none here)."""
+        return set()
 
     def _max_slack(self, slack: np.ndarray, row: int, per_slot: int) -> float:
         """Largest constraint violation of the solution in m/s (row weights undone)."""
@@ -389,25 +395,57 @@ class VOMPC(MPCBase):
         n_entities = env.scenario.n_agents + env.scenario.n_obstacles
         self.builder.reset(env.scenario.n_agents, n_entities)
 
-    def _escapes(self, x0, radius, nb, solutions):
-        """With ``escape``: for every usable softened plan, the best of it and the escape candidates
-        by predicted clearance over the horizon (:mod:`baselines.vo.escape`), if a candidate wins."""
+    def _escape(self, hosts, x0, xref, radius, nb, caps, solutions):
+        """With ``escape``: a usable softened plan predicted to touch a neighbour within the horizon
+        is planned again, its rows linearised around an escape candidate instead of the previous
+        plan (:mod:`baselines.vo.escape`); the new plan replaces it if its predicted clearance is
+        larger. Returns the rows replaced."""
         if not self.vo_settings.escape:
-            return {}
+            return set()
         per_slot = self.separate_slack_steps + 1
         rows = [row for row, sol in enumerate(solutions)
                 if sol.ok and usable_solution(sol.u, sol.x, self.horizon, self.accel_limit)
                 and self._max_slack(sol.slack, row, per_slot) > SOFTENED_SLACK]  # fmt: skip
         if not rows:
-            return {}
+            return set()
         r = np.array(rows)
+        sub = nb.take(r)
         cand_x, cand_u = escape_candidates(x0[r], self.horizon, self.dt, self.accel_limit)
         plans = np.stack([solutions[row].x for row in rows])[:, None]  # (R, 1, N+1, 4)
-        positions = np.concatenate([plans, cand_x], axis=1)[..., :2]
-        clearance = predicted_clearance(positions, radius[r], nb.take(r))
-        best = clearance.argmax(axis=1)  # ties keep the QP's plan (index 0)
-        return {row: (cand_x[j, best[j] - 1], cand_u[j, best[j] - 1])
-                for j, row in enumerate(rows) if best[j] > 0}  # fmt: skip
+        clearance = predicted_clearance(np.concatenate([plans, cand_x], axis=1)[..., :2], radius[r], sub)
+        pick = [(j, choose_escape(clearance[j, 0], clearance[j, 1:], cand_u[j, :, 0], solutions[row].u[0]))
+                for j, row in enumerate(rows)]  # fmt: skip
+        pick = [(j, c) for j, c in pick if c is not None]
+        if not pick:
+            return set()
+        j_idx = np.array([j for j, _ in pick])
+        again, around = r[j_idx], cand_x[j_idx, [c for _, c in pick]]
+        weights = self._row_weights
+        new, _ = self._plan(hosts[again], x0[again], xref[again], around, radius[again], sub.take(j_idx),
+                            None if caps is None else caps[again])  # fmt: skip
+        new_weights, self._row_weights = self._row_weights, weights
+        usable = [sol.ok and usable_solution(sol.u, sol.x, self.horizon, self.accel_limit) for sol in new]
+        replanned = np.stack(
+            [sol.x if ok else plans[j, 0] for sol, ok, j in zip(new, usable, j_idx, strict=True)]
+        )
+        new_clear = predicted_clearance(replanned[:, None, :, :2], radius[again], sub.take(j_idx))[:, 0]
+        replaced = set()
+        for n, (j, row) in enumerate(zip(j_idx.tolist(), again.tolist(), strict=True)):
+            c = pick[n][1]
+            if (
+                usable[n]
+                and new_clear[n] > clearance[j, 0]
+                and (new_clear[n] >= 0 or clearance[j, 1 + c] < 0)
+            ):
+                solutions[row] = new[n]  # the re-plan, linearised around the escape
+                if weights is not None and new_weights is not None:
+                    weights[row] = new_weights[n]
+            elif clearance[j, 1 + c] >= 0:  # the escape itself: predicted clear, where no plan is
+                solutions[row] = replace(solutions[row], u=cand_u[j, c], x=cand_x[j, c], status="escape")
+            else:
+                continue
+            replaced.add(row)
+        return replaced
 
     def _speed_caps(self, x0, radius, nb):
         sight = self.sensing_radius if self.vo_settings.sight_limit else None

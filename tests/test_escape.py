@@ -10,7 +10,7 @@ from baselines.lab.episodes import run_episode
 from baselines.lab.registry import make_policy
 from baselines.shield import VOShield
 from baselines.vo.constraints import NeighborSet
-from baselines.vo.escape import ESCAPE_SPEED, escape_candidates, predicted_clearance
+from baselines.vo.escape import ESCAPE_SPEED, choose_escape, escape_candidates, predicted_clearance
 from baselines.vo_mpc import VOMPC
 from vo_env.dynamics import DoubleIntegrator
 
@@ -66,6 +66,17 @@ def test_the_best_candidate_dodges_a_mover_head_on():
     x, _ = escape_candidates(np.zeros((1, 4)), N, DT, U_MAX)
     gap = predicted_clearance(x[..., :2], np.array([0.2]), _one_neighbour(mover, 0.2))[0]
     assert gap[0] < 0 < gap.max()  # brake: struck; some escape: clear
+
+
+def test_choose_escape_replaces_only_plans_predicted_to_touch():
+    inputs = np.array([[5.0, 0.0], [0.0, 5.0], [-5.0, 0.0]])
+    plan_u = np.array([0.0, 4.0])
+    assert choose_escape(0.05, np.array([0.3, 0.4, 0.5]), inputs, plan_u) is None  # the plan is clear
+    # clear candidates: the one whose first input is nearest the plan's, not the clearest
+    assert choose_escape(-0.1, np.array([0.3, 0.1, 0.5]), inputs, plan_u) == 1
+    # none clear: the largest clearance, only if it beats the plan's
+    assert choose_escape(-0.1, np.array([-0.3, -0.05, -0.2]), inputs, plan_u) == 1
+    assert choose_escape(-0.1, np.array([-0.3, -0.15, -0.2]), inputs, plan_u) is None
 
 
 def test_escape_is_the_planners_option_only():

@@ -4,9 +4,11 @@ A softened VO-MPC plan is linearised around the previous plan, so toward a neigh
 not turn away (a mover) it can keep asking for the impossible while the neighbour arrives. The
 escape check scores the softened plan and a small family of escape manoeuvres by one number,
 the smallest predicted surface gap to any neighbour over the horizon (neighbours follow their
-predicted means: movers and static discs their constant-velocity tracks), and the host follows
-the candidate with the largest. Rule: the executed plan's predicted clearance over the horizon is
-never smaller than that of the softened QP plan, nor of any candidate.
+predicted means: movers and static discs their constant-velocity tracks). Only a plan predicted
+to touch a neighbour (clearance < 0) is replaced (:func:`choose_escape` picks the candidate):
+the QP is solved again with its rows linearised around that candidate, and the re-plan or the
+candidate itself is followed (``VOMPC``; docs/design.md s.4). Rule: a softened plan predicted
+to touch is followed only if neither a re-plan nor a candidate is predicted to do better.
 
 Candidates (``n_directions`` + 1 of them), each from the measured state over the planner's N steps:
 
@@ -75,3 +77,22 @@ def predicted_clearance(positions: np.ndarray, radius: np.ndarray, nb: NeighborS
     gap = dist - (radius[:, None, None, None] + nb.radii[:, None, :, None])
     gap = np.where(nb.valid[:, None, :, None], gap, np.inf)
     return gap.min(axis=(2, 3), initial=np.inf)
+
+
+def choose_escape(
+    plan: float, candidates: np.ndarray, first_inputs: np.ndarray, plan_input: np.ndarray
+) -> int | None:
+    """Index of the candidate to escape along instead of a plan of predicted clearance ``plan``, or None.
+
+    Only a plan predicted to touch (``plan < 0``) is replaced: by the candidate predicted clear
+    whose first input is nearest the plan's, or, if none is clear, by the clearest candidate when
+    it beats the plan. Args: ``candidates`` (C,) clearances (m); ``first_inputs`` (C, 2) and
+    ``plan_input`` (2,) m/s^2.
+    """
+    if not plan < 0.0:
+        return None
+    clear = np.flatnonzero(candidates >= 0.0)
+    if clear.size:
+        return int(clear[np.argmin(np.linalg.norm(first_inputs[clear] - plan_input, axis=1))])
+    best = int(np.argmax(candidates))
+    return best if candidates[best] > plan else None
