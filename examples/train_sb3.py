@@ -28,9 +28,10 @@ import argparse
 from pathlib import Path
 
 import torch
-from stable_baselines3 import PPO
+from stable_baselines3.common.logger import Logger
 
 import vo_env
+from agents.padding_free import PaddingFreePPO
 from agents.sb3_policy import ADAPTER_ATTR, trust_model_file
 from agents.vec_env import MultiAgentVecEnv
 from agents.wrappers import ScaleActions, ScaleObservations
@@ -61,8 +62,11 @@ def main(argv: list[str] | None = None) -> dict:
 
     # training: collisions end the colliding agents' episodes (a clear signal to learn from)
     venv = MultiAgentVecEnv([lambda: make_training_env({**scene, "on_collision": "terminate"})] * n_envs)
-    model = PPO("MlpPolicy", venv, n_steps=n_steps, batch_size=batch, n_epochs=4 if args.tiny else 10,
-                seed=args.seed, device="cpu", policy_kwargs={"log_std_init": -1.0})  # fmt: skip
+    # SB3's PPO whose minibatches skip the slots of agents that ended while their env goes on
+    epochs = 4 if args.tiny else 10
+    model = PaddingFreePPO("MlpPolicy", venv, n_steps=n_steps, batch_size=batch, n_epochs=epochs,
+                           seed=args.seed, device="cpu", policy_kwargs={"log_std_init": -1.0})  # fmt: skip
+    model.set_logger(Logger(folder=None, output_formats=[]))  # quiet, and no SB3-<date> folder in /tmp
     base = venv.envs[0]
     # what SB3Policy ("ppo:PATH") needs to turn physical observations into the network's and back
     adapter = {**base.encoder.settings(), "action_scale": base.unwrapped.accel_limit}

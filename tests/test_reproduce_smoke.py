@@ -119,6 +119,18 @@ def test_rerun_resumes_and_tolerates_torn_line(quick_run):
     assert {p: len(_lines(p)) for p in rows} == counts
 
 
+def test_retime_runs_the_timing_part_again_and_only_it(quick_run):
+    out, _ = quick_run
+    timing = sorted((out / "timing").glob("*.json"))
+    before = {p: json.loads(p.read_text())["identity"] for p in timing}
+    stamps = {p: p.stat().st_mtime_ns for p in timing}
+    res = _run(out, "--only", "timing,table", "--retime")
+    assert "timing: 2 team sizes, 0 cached, 2 to run (--retime)" in res.stdout, res.stdout
+    assert "table: 4 cells, 8 episodes cached, 0 to run" in res.stdout, res.stdout
+    assert all(p.stat().st_mtime_ns > stamps[p] for p in timing)  # rewritten, same cells
+    assert {p: json.loads(p.read_text())["identity"] for p in timing} == before
+
+
 def test_spec_mismatch_is_refused(tmp_path):
     store = CellStore(tmp_path, log=lambda _msg: None)
     cell = Cell(EvalSpec("goal", {"scenario": "paper1", "noise_scale": 1.0, "max_steps": 3}), 1, label="t")

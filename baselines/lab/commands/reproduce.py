@@ -137,6 +137,7 @@ class Config:
     quick: bool = False
     report_only: bool = False
     progress: bool = True
+    retime: bool = False
 
     def options(self, policy: str) -> dict[str, Any]:
         return dict(self.policy_options.get(policy, {}))
@@ -180,6 +181,9 @@ def parse_args(argv=None) -> Config:
                    help="a policy name (ppo:PATH: a pickle, see --trust-model)")  # fmt: skip
     p.add_argument("--timing-sizes", type=_csv(int), help="team sizes (default 4,...,48; quick 4,8)")
     p.add_argument("--timing-steps", type=int, help="steps per timing run (default 150; quick 20)")
+    p.add_argument("--retime", action="store_true",
+                   help="run the timing part again where it is cached (its figures depend on the machine's "
+                        "load; the other parts are deterministic and stay cached)")  # fmt: skip
     p.add_argument("--samples", type=int, help="Monte Carlo samples per case (default 20000)")
     p.add_argument(
         "--policy-option",
@@ -227,6 +231,7 @@ def parse_args(argv=None) -> Config:
         quick=a.quick,
         report_only=a.report_only,
         progress=not a.quiet,
+        retime=a.retime,
     )
     if cfg.episodes < 1 or cfg.workers < 1 or cfg.timing_steps < 1 or cfg.samples < 10:
         p.error("--episodes, --workers, --timing-steps must be >= 1 and --samples >= 10")
@@ -372,8 +377,9 @@ def run_timing(cfg: Config) -> None:
     from tqdm.auto import tqdm
 
     cells = timing_cells(cfg)
-    todo = [(n, c) for n, c in cells if not _timing_path(cfg, c).exists()]
-    _log(f"timing: {len(cells)} team sizes, {len(cells) - len(todo)} cached, {len(todo)} to run")
+    todo = [(n, c) for n, c in cells if cfg.retime or not _timing_path(cfg, c).exists()]
+    _log(f"timing: {len(cells)} team sizes, {len(cells) - len(todo)} cached, {len(todo)} to run"
+         + (" (--retime)" if cfg.retime else ""))  # fmt: skip
     # the planner's time on one core, as benchmark.py measures it (restored afterwards)
     with one_blas_thread():
         for _n, cell in tqdm(todo, desc="timing", disable=not cfg.progress or not todo):
