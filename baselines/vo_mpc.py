@@ -399,9 +399,11 @@ class VOMPC(MPCBase):
 
     def _escape(self, hosts, x0, xref, radius, nb, caps, solutions):
         """With ``escape``: a usable softened plan predicted to touch a neighbour within the horizon
-        is planned again, its rows linearised around an escape candidate instead of the previous
-        plan (:mod:`baselines.vo.escape`); the new plan replaces it if its predicted clearance is
-        larger. Returns the rows replaced."""
+        is planned again, its rows linearised around the candidate :func:`choose_escape` picks
+        instead of the previous plan (:mod:`baselines.vo.escape`). The re-plan replaces it if its
+        predicted clearance is larger and non-negative (or the candidate is not clear either);
+        otherwise a candidate predicted clear is followed itself (status ``"escape"``). Returns
+        the rows replaced."""
         if not self.vo_settings.escape:
             return set()
         per_slot = self.separate_slack_steps + 1
@@ -421,16 +423,16 @@ class VOMPC(MPCBase):
         if not pick:
             return set()
         j_idx = np.array([j for j, _ in pick])
-        again, around = r[j_idx], cand_x[j_idx, [c for _, c in pick]]
+        again, around, picked = r[j_idx], cand_x[j_idx, [c for _, c in pick]], sub.take(j_idx)
         weights = self._row_weights
-        new, _ = self._plan(hosts[again], x0[again], xref[again], around, radius[again], sub.take(j_idx),
+        new, _ = self._plan(hosts[again], x0[again], xref[again], around, radius[again], picked,
                             None if caps is None else caps[again])  # fmt: skip
         new_weights, self._row_weights = self._row_weights, weights
         usable = [sol.ok and usable_solution(sol.u, sol.x, self.horizon, self.accel_limit) for sol in new]
         replanned = np.stack(
             [sol.x if ok else plans[j, 0] for sol, ok, j in zip(new, usable, j_idx, strict=True)]
         )
-        new_clear = predicted_clearance(replanned[:, None, :, :2], radius[again], sub.take(j_idx))[:, 0]
+        new_clear = predicted_clearance(replanned[:, None, :, :2], radius[again], picked)[:, 0]
         replaced = set()
         for n, (j, row) in enumerate(zip(j_idx.tolist(), again.tolist(), strict=True)):
             c = pick[n][1]
