@@ -77,20 +77,20 @@ def _range_text(minimum: float | None, maximum: float | None, open_min: bool, op
 def _number_problem(value: Any, minimum: float | None, maximum: float | None, open_min: bool,
                     unit: str, open_max: bool = False, shown: str | None = None) -> str | None:  # fmt: skip
     """Why ``value`` is not a finite number in the range (``shown``: how to quote it), or None."""
-    bounds = _range_text(minimum, maximum, open_min, open_max)
-    want = f"a finite number{' ' + bounds if bounds else ''}{_unit(unit)}"
-    problem = f"must be {want}, got {shown or repr(value)}"
     try:
         x = float(value) if is_number(value) else math.nan
     except OverflowError:  # an int beyond the float range
         x = math.inf
-    if not math.isfinite(x):
-        return problem
-    if minimum is not None and (x <= minimum if open_min else x < minimum):
-        return problem
-    if maximum is not None and (x >= maximum if open_max else x > maximum):
-        return problem
-    return None
+    ok = (
+        math.isfinite(x)
+        and (minimum is None or (x > minimum if open_min else x >= minimum))
+        and (maximum is None or (x < maximum if open_max else x <= maximum))
+    )
+    if ok:  # the message is only built for a problem
+        return None
+    bounds = _range_text(minimum, maximum, open_min, open_max)
+    want = f"a finite number{' ' + bounds if bounds else ''}{_unit(unit)}"
+    return f"must be {want}, got {shown or repr(value)}"
 
 
 def number(name: str, value: Any, *, minimum: float | None = None, maximum: float | None = MAX_MAGNITUDE,
@@ -112,13 +112,11 @@ def positive(name: str, value: Any, *, maximum: float | None = MAX_MAGNITUDE, un
 
 def _integer_problem(value: Any, minimum: int | None, maximum: int | None,
                      shown: str | None = None) -> str | None:  # fmt: skip
+    is_int = not isinstance(value, (bool, np.bool_)) and isinstance(value, (Integral, np.integer))
+    if is_int and (minimum is None or value >= minimum) and (maximum is None or value <= maximum):
+        return None
     bounds = _range_text(minimum, maximum, False)
-    problem = f"must be an integer{' ' + bounds if bounds else ''}, got {shown or repr(value)}"
-    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (Integral, np.integer)):
-        return problem
-    if (minimum is not None and value < minimum) or (maximum is not None and value > maximum):
-        return problem
-    return None
+    return f"must be an integer{' ' + bounds if bounds else ''}, got {shown or repr(value)}"
 
 
 def integer(name: str, value: Any, *, minimum: int | None = None, maximum: int | None = None) -> int:
