@@ -399,11 +399,11 @@ class VOMPC(MPCBase):
 
     def _escape(self, hosts, x0, xref, radius, nb, caps, solutions):
         """With ``escape``: a usable softened plan predicted to touch a neighbour within the horizon
-        is planned again, its rows linearised around the candidate :func:`choose_escape` picks
-        instead of the previous plan (:mod:`baselines.vo.escape`). The re-plan replaces it if its
-        predicted clearance is larger and non-negative (or the candidate is not clear either);
-        otherwise a candidate predicted clear is followed itself (status ``"escape"``). Returns
-        the rows replaced."""
+        (with ``escape_from="passive"``: a neighbour that does not avoid) is planned again, its rows
+        linearised around the candidate :func:`choose_escape` picks instead of the previous plan
+        (:mod:`baselines.vo.escape`). The re-plan replaces it if its predicted clearance is larger
+        and non-negative (or the candidate is not clear either); otherwise a candidate predicted
+        clear is followed itself (status ``"escape"``). Returns the rows replaced."""
         if not self.vo_settings.escape:
             return set()
         per_slot = self.separate_slack_steps + 1
@@ -417,8 +417,11 @@ class VOMPC(MPCBase):
         cand_x, cand_u = escape_candidates(x0[r], self.horizon, self.dt, self.accel_limit)
         plans = np.stack([solutions[row].x for row in rows])[:, None]  # (R, 1, N+1, 4)
         clearance = predicted_clearance(np.concatenate([plans, cand_x], axis=1)[..., :2], radius[r], sub)
+        trigger = clearance[:, 0]
+        if self.vo_settings.escape_from == "passive":  # only a touch with a neighbour that will not turn away
+            trigger = predicted_clearance(plans[..., :2], radius[r], sub, among=~sub.active)[:, 0]
         pick = [(j, choose_escape(clearance[j, 0], clearance[j, 1:], cand_u[j, :, 0], solutions[row].u[0]))
-                for j, row in enumerate(rows)]  # fmt: skip
+                for j, row in enumerate(rows) if trigger[j] < 0.0]  # fmt: skip
         pick = [(j, c) for j, c in pick if c is not None]
         if not pick:
             return set()

@@ -68,6 +68,22 @@ def test_the_best_candidate_dodges_a_mover_head_on():
     assert gap[0] < 0 < gap.max()  # brake: struck; some escape: clear
 
 
+def test_clearance_among_counts_only_the_chosen_neighbours():
+    # an avoiding agent overlapping the host's path at 0.5 m, a passive disc 1 m off: among the
+    # passive ones only, the gap is the disc's
+    host = np.zeros((1, 1, N + 1, 2))
+    tracks = np.zeros((2, N + 1, 4))
+    tracks[0, :, 0] = 0.5
+    tracks[1, :, 1] = 1.0
+    nb = NeighborSet(ids=np.array([[1, 2]]), valid=np.array([[True, True]]), mean=tracks[None],
+                     pos_cov=np.zeros((1, 2, 2, 2)), vel_cov=np.zeros((1, 2, N, 2, 2)),
+                     radii=np.array([[0.3, 0.2]]), active=np.array([[True, False]]))  # fmt: skip
+    radius = np.array([0.3])
+    assert predicted_clearance(host, radius, nb)[0, 0] == pytest.approx(0.5 - 0.6)
+    assert predicted_clearance(host, radius, nb, among=~nb.active)[0, 0] == pytest.approx(1.0 - 0.5)
+    assert predicted_clearance(host, radius, nb, among=np.zeros((1, 2), bool))[0, 0] == np.inf
+
+
 def test_choose_escape_replaces_only_plans_predicted_to_touch():
     inputs = np.array([[5.0, 0.0], [0.0, 5.0], [-5.0, 0.0]])
     plan_u = np.array([0.0, 4.0])
@@ -86,14 +102,20 @@ def test_escape_is_the_planners_option_only():
         VOShield(escape=True)
     with pytest.raises(ValueError, match="escape"):
         VOMPC(escape="yes")
+    assert VOMPC().settings()["escape_from"] == "any"
+    assert VOMPC(escape=True, escape_from="passive").settings()["escape_from"] == "passive"
+    with pytest.raises(ValueError, match="escape_from must be one of 'any', 'passive'"):
+        VOMPC(escape=True, escape_from="movers")
 
 
-def test_a_parked_agent_escapes_a_mover_group_that_struck_it_before():
+@pytest.mark.parametrize("escape_from", ["any", "passive"])
+def test_a_parked_agent_escapes_a_mover_group_that_struck_it_before(escape_from):
     """Tuning seed 489 (4 agents, 5 movers): a group of three movers at 1.2-1.3 m/s converges on
-    a slow agent; without escapes its rows are infeasible from 0.6 m and it is struck."""
+    a slow agent; without escapes its rows are infeasible from 0.6 m and it is struck. The
+    movers do not avoid, so escapes from passive neighbours only are started by them too."""
     env = vo_env.parallel_env("stress", noise_scale=1.0)
     plain = run_episode(env, make_policy("vo-mpc"), 489)
-    escaping = make_policy("vo-mpc", escape=True)
+    escaping = make_policy("vo-mpc", escape=True, escape_from=escape_from)
     result = run_episode(env, escaping, 489)
     assert plain["collisions_by_kind"]["agent-mover"] > 0
     assert result["success"] and result["agents_at_goal"] == result["n_agents"]

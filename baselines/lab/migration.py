@@ -69,6 +69,7 @@ SETTINGS_ADDED: dict[str, Any] = {
     "sight_limit": False,  # the VO-MPC's; the shield had it before
     "urgency_time": 0.0,
     "escape": False,
+    "escape_from": "any",
 }
 _TEXT_SUFFIXES = {".json", ".md", ".yaml", ".yml", ".csv", ".txt"}
 

@@ -28,6 +28,8 @@ from baselines.vo.constraints import NeighborSet
 N_DIRECTIONS = 16
 #: m/s, the speed a fleeing candidate stops accelerating at.
 ESCAPE_SPEED = 2.0
+#: Which neighbours' predicted touch starts an escape (``VOSettings.escape_from``).
+ESCAPE_FROM = ("any", "passive")
 
 
 def escape_candidates(
@@ -62,12 +64,15 @@ def escape_candidates(
     return x, u
 
 
-def predicted_clearance(positions: np.ndarray, radius: np.ndarray, nb: NeighborSet) -> np.ndarray:
+def predicted_clearance(
+    positions: np.ndarray, radius: np.ndarray, nb: NeighborSet, among: np.ndarray | None = None
+) -> np.ndarray:
     """Smallest predicted surface gap (m) of each host trajectory to any valid neighbour.
 
     Args:
         positions: (A, C, N+1, 2) host positions of C trajectories per host, steps 0..N.
         radius: (A,) host radii, m. nb: the hosts' neighbours, predicted over the same steps.
+        among: optional (A, K) bool, count only these neighbour slots (with ``nb.valid``).
 
     Returns:
         (A, C) gaps in m (negative: a predicted overlap; ``inf`` with no neighbour).
@@ -75,7 +80,8 @@ def predicted_clearance(positions: np.ndarray, radius: np.ndarray, nb: NeighborS
     offset = positions[:, :, None, :, :] - nb.mean[:, None, :, :, :2]  # (A, C, K, N+1, 2)
     dist = np.sqrt(np.einsum("ackni,ackni->ackn", offset, offset))
     gap = dist - (radius[:, None, None, None] + nb.radii[:, None, :, None])
-    gap = np.where(nb.valid[:, None, :, None], gap, np.inf)
+    counted = nb.valid if among is None else nb.valid & among
+    gap = np.where(counted[:, None, :, None], gap, np.inf)
     return gap.min(axis=(2, 3), initial=np.inf)
 
 

@@ -49,6 +49,7 @@ from baselines.vo.constraints import (
     check_lookahead,
     check_slack_urgency,
 )
+from baselines.vo.escape import ESCAPE_FROM
 from vo_env.noise import NoiseSpec
 from vo_env.validation import choice, integer, number, positive
 
@@ -109,6 +110,10 @@ class VOSettings:
         escape: VO-MPC only: a softened plan is compared with sampled escape manoeuvres by their
             predicted clearance over the horizon and the best is followed
             (:mod:`baselines.vo.escape`).
+        escape_from: which predicted touch starts an escape: ``"any"`` neighbour, or only a
+            ``"passive"`` one (movers, static discs, agents not known to avoid), whose predicted
+            track a re-plan can trust; agents that avoid turn away, so their constant-velocity
+            prediction overstates the danger.
     """
 
     delta: float = 0.1
@@ -143,6 +148,7 @@ class VOSettings:
     v_max: float = 10.0
     rho: float | None = None
     escape: bool = False
+    escape_from: str = "any"
 
     def __post_init__(self) -> None:
         """Check every field (ValueError naming a wrong one); numbers are kept as floats."""
@@ -165,6 +171,7 @@ class VOSettings:
         keep(self, "braking_share", check_braking_share(self.braking_share))
         keep(self, "sight_limit", check_flag("sight_limit", self.sight_limit))
         keep(self, "escape", check_flag("escape", self.escape))
+        choice("escape_from", self.escape_from, ESCAPE_FROM)
         keep(self, "slack_urgency", check_slack_urgency(self.slack_urgency))
         keep(self, "urgency_time", number("urgency_time", self.urgency_time, minimum=0, unit="s"))
         if self.barrier is not None:
@@ -232,6 +239,7 @@ class VOSettings:
             "rho": self.rho,
             "v_max": self.v_max,
             "escape": self.escape,
+            "escape_from": self.escape_from,
         }
 
     @classmethod
