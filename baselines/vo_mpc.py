@@ -412,16 +412,21 @@ class VOMPC(MPCBase):
                 and self._max_slack(sol.slack, row, per_slot) > SOFTENED_SLACK]  # fmt: skip
         if not rows:
             return set()
-        r = np.array(rows)
-        sub = nb.take(r)
-        cand_x, cand_u = escape_candidates(x0[r], self.horizon, self.dt, self.accel_limit)
         plans = np.stack([solutions[row].x for row in rows])[:, None]  # (R, 1, N+1, 4)
+        # the cheap test first: which plans are predicted to touch (a neighbour that does not
+        # avoid, with escape_from="passive"); candidates are made for those only
+        softened = np.array(rows)
+        soft_nb = nb.take(softened)
+        among = ~soft_nb.active if self.vo_settings.escape_from == "passive" else None
+        gap = predicted_clearance(plans[..., :2], radius[softened], soft_nb, among)[:, 0]
+        touch = np.flatnonzero(gap < 0.0)
+        if not touch.size:
+            return set()
+        r, plans, sub = softened[touch], plans[touch], soft_nb.take(touch)
+        cand_x, cand_u = escape_candidates(x0[r], self.horizon, self.dt, self.accel_limit)
         clearance = predicted_clearance(np.concatenate([plans, cand_x], axis=1)[..., :2], radius[r], sub)
-        trigger = clearance[:, 0]
-        if self.vo_settings.escape_from == "passive":  # only a touch with a neighbour that will not turn away
-            trigger = predicted_clearance(plans[..., :2], radius[r], sub, among=~sub.active)[:, 0]
         pick = [(j, choose_escape(clearance[j, 0], clearance[j, 1:], cand_u[j, :, 0], solutions[row].u[0]))
-                for j, row in enumerate(rows) if trigger[j] < 0.0]  # fmt: skip
+                for j, row in enumerate(r.tolist())]  # fmt: skip
         pick = [(j, c) for j, c in pick if c is not None]
         if not pick:
             return set()
