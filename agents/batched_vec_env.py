@@ -19,10 +19,20 @@ Observations are encoded (``encoder``, or divided by ``obs_scale`` per entry) an
 ``action_scale`` (a policy that acts in [-1, 1] with ``action_scale = accel_limit``), as the
 ``ScaleObservations`` and ``ScaleActions`` wrappers do for PettingZoo envs (tested: the same
 observations, bit for bit, as a wrapped ParallelEnv).
+
+With ``shield`` (a :class:`baselines.shield.VOShield`; the batched env made with
+``measurements=True``) every world has its own copy of the shield, reset with the world's
+scenes, and the physical actions (after the residual, if any) pass through it as through
+:class:`baselines.shield.ShieldWrapper`: the same filter on the same measurements (tested: one
+world gives the wrapped ParallelEnv's observations and rewards, bit for bit). Its telemetry is
+in the slot's ``info["shield"]``, and ``intervention_penalty = c`` takes ``c * correction``
+(m/s^2) off the reward of an agent whose action it changed. :attr:`shield_interventions`
+counts the agent-steps it changed.
 """
 
 from __future__ import annotations
 
+import copy
 import time
 from collections.abc import Sequence
 from typing import Any
@@ -37,6 +47,9 @@ from agents.vec_env import AgentSlotVecEnv
 from agents.wrappers import checked_scale
 from vo_env.batched import BatchedEnv
 
+#: The entries of a PettingZoo info's ``"neighbors"`` that the shield reads, as the batched env measures them.
+NEIGHBOR_KEYS = ("ids", "states", "radii", "is_agent", "active")
+
 
 class BatchedVecEnv(AgentSlotVecEnv):
     """SB3 vector slots over the agents of a batched env (see the module docstring).
@@ -49,6 +62,9 @@ class BatchedVecEnv(AgentSlotVecEnv):
         encoder: instead of ``obs_scale``, any :class:`~agents.features.ObservationEncoder`.
         residual: a base controller whose action (from the slot's last raw observation) is
             added to the policy's (:mod:`agents.residual`); None: the policy's action alone.
+        shield: a safety filter with ``reset(env)``, ``filter(proposals, infos)`` and
+            ``last_info`` (:class:`~baselines.shield.VOShield`), copied once per world; None: none.
+        intervention_penalty: with ``shield``, reward minus this times the shield's correction.
     """
 
     def __init__(
@@ -58,9 +74,23 @@ class BatchedVecEnv(AgentSlotVecEnv):
         action_scale: float = 1.0,
         encoder: ObservationEncoder | None = None,
         residual: GoalResidual | None = None,
+        shield: Any = None,
+        intervention_penalty: float = 0.0,
     ) -> None:
         self.env = env
         self.residual = residual
+        if not (np.isfinite(intervention_penalty) and intervention_penalty >= 0):
+            raise ValueError(f"intervention_penalty must be a number >= 0, got {intervention_penalty!r}")
+        if intervention_penalty and shield is None:
+            raise ValueError("intervention_penalty needs a shield")
+        if shield is not None and env.measured is None:
+            raise ValueError("a shield needs the batched env's measurements: make it with measurements=True")
+        self.intervention_penalty = float(intervention_penalty)
+        self.shields = None if shield is None else [copy.deepcopy(shield) for _ in range(env.num_worlds)]
+        self._names = [f"agent_{i}" for i in range(env.max_agents)]
+        self._measured: dict[str, np.ndarray] | None = None
+        self._tele: dict[tuple[int, int], dict[str, Any]] = {}
+        self.shield_interventions = 0
         self._raw_obs: np.ndarray | None = None  # (B, N, D) the last observations, unencoded
         dim = env.single_observation_space.shape[0]
         if encoder is not None and obs_scale is not None:
@@ -104,8 +134,13 @@ class BatchedVecEnv(AgentSlotVecEnv):
         return [None if seed is None else int(seed) + int(j) for j in self.slot_world]
 
     def reset(self) -> VecEnvObs:
-        obs, _ = self.env.reset(seed=self._seed)
+        obs, info = self.env.reset(seed=self._seed)
         self._raw_obs = obs
+        if self.shields is not None:
+            self._measured = info["measured"]
+            view = self.env.world_view()
+            for shield in self.shields:
+                shield.reset(view)
         self._seed = None
         self._ep_return[:] = 0.0
         self._ep_length[:] = 0
@@ -123,8 +158,18 @@ class BatchedVecEnv(AgentSlotVecEnv):
         )
         if self.residual is not None and self._raw_obs is not None:
             full += self.residual.base(self._raw_obs)  # slots that do not act are zeroed by the env
+        correction = None
+        if self.shields is not None:
+            full, correction = self._shield(full)
         obs, rewards, terminated, truncated, info = env.step(full)
         self._raw_obs = obs
+        if self.shields is not None:
+            if self.intervention_penalty:
+                rewards = rewards - self.intervention_penalty * correction
+            self._measured = info["measured"]
+            view = env.world_view()
+            for j in np.flatnonzero(info["world_done"]).tolist():
+                self.shields[j].reset(view)  # the world's next scene
         acted = self._slots(info["acted"])
         self.last_acted = acted
         ended = self._slots(terminated | truncated) & acted
@@ -142,6 +187,9 @@ class BatchedVecEnv(AgentSlotVecEnv):
         infos: list[dict[str, Any]] = [{} for _ in range(self.num_envs)]
         for s in np.flatnonzero(~acted).tolist():
             infos[s]["padding"] = True
+        if self._tele:
+            for s in np.flatnonzero(acted).tolist():
+                infos[s]["shield"] = self._tele[int(self.slot_world[s]), int(self.slot_agent[s])]
         if ended.any():
             final = self._slots(info["final_observation"])
             truncated_s = self._slots(truncated)
@@ -154,6 +202,34 @@ class BatchedVecEnv(AgentSlotVecEnv):
             self._ep_return[ended] = 0.0  # (padding slots never count: they are zero already)
             self._ep_length[ended] = 0
         return self._scaled(obs_s), rewards_s.astype(np.float32), dones, infos
+
+    def _shield(self, full: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The shields' actions (B, N, 2) for the live agents' proposals ``full``, and each agent's
+        penalised correction (B, N; m/s^2, zero where the shield passed the proposal)."""
+        m, env = self._measured, self.env
+        safe, correction = full.copy(), np.zeros(full.shape[:2])
+        self._tele = {}
+        for j in np.flatnonzero(env.live.any(axis=1)).tolist():
+            agents = np.flatnonzero(env.live[j]).tolist()
+            names = [self._names[i] for i in agents]
+            infos = {}
+            for name, i in zip(names, agents, strict=True):
+                valid = m["ids"][j, i] >= 0
+                infos[name] = {
+                    "state": m["own"][j, i],
+                    "radius": float(env.agent_radii[j, i]),
+                    "neighbors": {key: m[key][j, i, valid] for key in NEIGHBOR_KEYS},
+                }
+            shield = self.shields[j]
+            actions = shield.filter({name: full[j, i] for name, i in zip(names, agents, strict=True)}, infos)
+            for name, i in zip(names, agents, strict=True):
+                tele = shield.last_info[name]
+                safe[j, i] = actions[name]
+                self._tele[j, i] = tele
+                if tele["intervened"]:
+                    correction[j, i] = tele["correction"]
+                    self.shield_interventions += 1
+        return safe, correction
 
     # ----------------------------------------------------------------- VecEnv plumbing
     def close(self) -> None:

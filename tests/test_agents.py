@@ -197,8 +197,22 @@ def test_training_on_batched_worlds_deals_scenes_and_records_real_steps(tmp_path
     record = train.train(args)
     assert record["timesteps"] >= 80 and 0 < record["real_agent_steps"] <= record["timesteps"]
     assert set(record["final_eval"]["per_scene"]) == {"circle:3", "crossing:4"}
-    with pytest.raises(ValueError, match="--shield"):
-        train.Args(batched_worlds=2, shield=True, out="unused")
+
+
+def test_training_on_batched_worlds_with_the_shield_in_the_loop(tmp_path):
+    """--batched-worlds with --shield: one shield per world, measured as the PettingZoo env
+    measures (10 entities), the penalty passed on; a tiny training runs end to end."""
+    train = load_train_script()
+    args = train.Args(scenario="stress", difficulty=(0.3,), batched_worlds=2, shield=True,
+                      intervention_penalty=0.05, n_steps=8, batch_size=16, n_epochs=1, total_timesteps=64,
+                      eval_every=0, eval_episodes=1, checkpoint_every=0, progress=False,
+                      out=str(tmp_path / "shielded"))  # fmt: skip
+    venv = train.make_vec_env(args)
+    assert len(venv.shields) == 2 and venv.intervention_penalty == 0.05 and venv.env.max_neighbors == 10
+    record = train.train(args)
+    assert record["args"]["shield"] and "intervention_rate" in record["final_eval"]  # evaluated behind it
+    with pytest.raises(ValueError, match="takes no env wrapper"):
+        train.make_vec_env(args, train.shield_wrapper())
 
 
 def test_a_stress_curriculum_moves_the_worlds_through_its_difficulties(tmp_path, capsys):

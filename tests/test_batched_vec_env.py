@@ -65,6 +65,75 @@ def test_slots_see_what_a_wrapped_parallel_env_shows_its_agents():
         np.testing.assert_allclose(rewards, [env_rewards[a] for a in env.possible_agents], rtol=1e-6)
 
 
+def test_a_shielded_world_is_the_shield_wrapped_parallel_env_bit_for_bit():
+    """One world with a shield: observations, penalised rewards and the shield's decisions are
+    ScaleActions(ShieldWrapper(ParallelEnv))'s, step for step, with noise on and random
+    proposals that the shield corrects (the same filter fed the same measurements)."""
+    from agents.wrappers import ScaleActions
+    from baselines.shield import ShieldWrapper, VOShield
+
+    env = ScaleActions(
+        ShieldWrapper(vo_env.parallel_env("movers", n_agents=4), VOShield(), intervention_penalty=0.5)
+    )
+    batch = vo_env.batched_env("movers", 1, n_agents=4, max_neighbors=10, measurements=True)
+    venv = BatchedVecEnv(batch, action_scale=batch.accel_limit, shield=VOShield(), intervention_penalty=0.5)
+    venv.seed(9)
+    obs = venv.reset()
+    wrapped, _ = env.reset(seed=9)
+    index = env.unwrapped.agent_name_mapping
+    rng = np.random.default_rng(0)
+    changed = 0
+    for _ in range(60):
+        for a, o in wrapped.items():
+            np.testing.assert_array_equal(obs[index[a]], o)
+        actions = rng.uniform(-1.2, 1.2, (4, 2)).astype(np.float32)
+        live = list(env.agents)
+        obs, rewards, _, infos = venv.step(actions)
+        wrapped, env_rewards, _, _, env_infos = env.step({a: actions[index[a]] for a in live})
+        for a in live:
+            assert rewards[index[a]] == np.float32(env_rewards[a])
+            timeless = {key: v for key, v in infos[index[a]]["shield"].items() if not key.endswith("_ms")}
+            assert timeless == {
+                key: v for key, v in env_infos[a]["shield"].items() if not key.endswith("_ms")
+            }
+            changed += env_infos[a]["shield"]["intervened"]
+        if not env.agents:
+            break
+    assert changed > 0 and venv.shield_interventions == changed
+
+
+def test_every_world_resets_its_shield_with_its_scenes():
+    """Stress worlds of 2 and 3 agents: each world's shield is reset when its scene ends, so a
+    new scene's entities never meet the last one's tracks; charging proposals are corrected."""
+    from baselines.shield import VOShield
+
+    batch = vo_env.batched_env("stress", 2, world_options=[{"n_agents": 2}, {"n_agents": 3}], difficulty=0.3,
+                               max_steps=15, max_neighbors=10, measurements=True)  # fmt: skip
+    venv = BatchedVecEnv(batch, action_scale=batch.accel_limit, shield=VOShield())
+    venv.seed(3)
+    venv.reset()
+    resets = 0
+    for _ in range(40):
+        _, _, dones, infos = venv.step(np.ones((venv.num_envs, 2)))
+        resets += int(dones.all())
+        assert all("shield" in i for i in infos if not i.get("padding"))
+    assert resets >= 2 and venv.shield_interventions > 0
+
+
+def test_a_shield_needs_measurements_and_a_penalty_needs_a_shield():
+    from baselines.shield import VOShield
+
+    with pytest.raises(ValueError, match="measurements=True"):
+        BatchedVecEnv(vo_env.batched_env("circle", 1, n_agents=2), shield=VOShield())
+    with pytest.raises(ValueError, match="intervention_penalty needs a shield"):
+        BatchedVecEnv(vo_env.batched_env("circle", 1, n_agents=2), intervention_penalty=0.1)
+    with pytest.raises(ValueError, match="intervention_penalty must be"):
+        BatchedVecEnv(vo_env.batched_env("circle", 1, n_agents=2, measurements=True), shield=VOShield(),
+                      intervention_penalty=-1.0)  # fmt: skip
+    with pytest.raises(ValueError, match="measurements must be True or False"):
+        vo_env.batched_env("circle", 1, n_agents=2, measurements="yes")
+
+
 def test_actions_are_scaled_to_accelerations():
     batch = vo_env.batched_env("circle", 1, n_agents=2, noise_scale=0.0)
     venv = BatchedVecEnv(batch, action_scale=batch.accel_limit)

@@ -48,11 +48,18 @@ Info (arrays; ``step`` returns all of them, ``reset`` the first three)
     returned observations in worlds that did not end); ``final_present`` (B, N) the slots of
     the scenes that ended; ``episode_collided`` (B, N) agents that collided at least once in
     the episode just ended (rows of ended worlds only).
+    With ``measurements=True`` both also return ``measured``: the noisy measurements behind the
+    returned observations, as arrays (a copy per call): ``own`` (B, N, 4) each agent's measured
+    state; per neighbour slot (B, N, K) ``ids`` (entity slot, agents ``0..N-1`` then obstacles
+    ``N..N+M-1``; -1 empty), ``states`` (B, N, K, 4), ``radii``, ``is_agent`` and ``active``
+    (an agent that acts next step): what the PettingZoo env's ``infos[a]["neighbors"]`` holds,
+    for a safety filter in the loop (:class:`agents.batched_vec_env.BatchedVecEnv`'s ``shield``).
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import dataclass
 from typing import Any
 
 import gymnasium
@@ -78,6 +85,27 @@ MAX_WORLDS = 1 << 20
 UNSUPPORTED_OPTIONS = ("render_mode", "record", "compact_infos")
 
 
+@dataclass(frozen=True)
+class SlotCounts:
+    """A world's entity slots: ``n_agents`` agent slots (N) and ``n_obstacles`` obstacle slots (M)."""
+
+    n_agents: int
+    n_obstacles: int
+
+
+@dataclass(frozen=True)
+class WorldView:
+    """One world as a policy's or the shield's ``reset(env)`` reads a PettingZoo env: its step
+    (s), dynamics, input bound (m/s^2), noise, agent names and entity slots (``scenario``)."""
+
+    dt: float
+    dynamics: Any
+    accel_limit: float
+    noise: Any
+    agent_name_mapping: dict[str, int]
+    scenario: SlotCounts
+
+
 class BatchedEnv:
     """B worlds of one scene family stepped together (see the module docstring).
 
@@ -87,6 +115,7 @@ class BatchedEnv:
         world_options: optional B dicts of scene options, one per world (fixed for its scenes;
             ``"scenario"`` among them picks that world's family).
         max_neighbors: neighbour slots measured per agent (default ``n_neighbors``).
+        measurements: also return the measurements (``info["measured"]``, see the module docstring).
         **env_options: every other option of :class:`vo_env.env.VOParallelEnv`.
     """
 
@@ -99,9 +128,12 @@ class BatchedEnv:
         *,
         world_options: Sequence[dict[str, Any]] | None = None,
         max_neighbors: int | None = None,
+        measurements: bool = False,
         **env_options: Any,
     ) -> None:
         self.num_worlds = b = check.integer("num_worlds", num_worlds, minimum=1, maximum=MAX_WORLDS)
+        if not isinstance(measurements, (bool, np.bool_)):
+            raise ValueError(f"measurements must be True or False, got {measurements!r}")
         for name in UNSUPPORTED_OPTIONS:
             if env_options.get(name):
                 raise ValueError(f"{name} is not supported by the batched env (use vo_env.parallel_env)")
@@ -147,6 +179,13 @@ class BatchedEnv:
         self.scenarios: list[Scenario | None] = [None] * b
         self.np_random, _ = seeding.np_random(None)
         self._started = False
+        k = self.max_neighbors
+        self.measured: dict[str, np.ndarray] | None = None
+        if measurements:
+            self.measured = {"own": np.zeros((b, n, 4)), "ids": np.full((b, n, k), -1, dtype=np.int64),
+                             "states": np.zeros((b, n, k, 4)), "radii": np.zeros((b, n, k)),
+                             "is_agent": np.zeros((b, n, k), dtype=bool),
+                             "active": np.zeros((b, n, k), dtype=bool)}  # fmt: skip
 
     def _templates_for(self, world_options: Sequence[dict[str, Any]] | None) -> list[VOParallelEnv]:
         """One template env per world (shared by worlds with equal options), all of one dt."""
@@ -188,6 +227,13 @@ class BatchedEnv:
                 raise ValueError(f"world_options[{j}] changes the dt or the reward weights of the batch")
         self._world_template = templates
 
+    def world_view(self) -> WorldView:
+        """What ``reset(env)`` of a policy or a shield needs to act in any one world (the same for
+        every world: entity ids are slots, agents ``0..N-1`` named ``agent_i``, then obstacles)."""
+        names = {f"agent_{i}": i for i in range(self.max_agents)}
+        return WorldView(self.dt, self.world.dynamics, self.accel_limit, self.noise, names,
+                         SlotCounts(self.max_agents, self.max_obstacles))  # fmt: skip
+
     def world_capacity(self) -> np.ndarray:
         """(B,) agent slots of each world (the largest team its first options can have)."""
         return self._capacity.copy()
@@ -212,7 +258,10 @@ class BatchedEnv:
         distances = self._distances()
         collided = self._contacts(distances)
         obs = self._observe(distances)
-        return obs, {"present": self.world.present.copy(), "live": self.live.copy(), "collision": collided}
+        info = {"present": self.world.present.copy(), "live": self.live.copy(), "collision": collided}
+        if self.measured is not None:
+            info["measured"] = {key: value.copy() for key, value in self.measured.items()}
+        return obs, info
 
     def _load(self, j: int, seed: int | None) -> None:
         sc = self._world_template[j].scene_for_reset(seed, self.np_random)
@@ -293,6 +342,8 @@ class BatchedEnv:
             obs[ended] = self._observe(self._distances(ended), ended)
         info["present"] = world.present.copy()
         info["live"] = self.live.copy()
+        if self.measured is not None:
+            info["measured"] = {key: value.copy() for key, value in self.measured.items()}
         return obs, rewards, terminated, truncated, info
 
     def _validate_actions(self, actions: Any) -> np.ndarray:
@@ -345,10 +396,25 @@ class BatchedEnv:
         else:
             idx, _ = nearest_from_distances(distances, k, radius)
         meas = measure(self.np_random, self.noise, self._factors_t, w.x[sel], entities, w.radii[sel], idx)
+        if self.measured is not None:
+            self._keep_measurements(sel, idx, meas)
         obs = build_observations(meas, self.goals[sel], self._reference_now(sel), self.agent_radii[sel],
                                  self.n_neighbors)  # fmt: skip
         obs[~w.present[sel]] = 0.0
         return obs
+
+    def _keep_measurements(self, sel: slice | np.ndarray, idx: np.ndarray, meas: Any) -> None:
+        """Store the selected worlds' measurements in :attr:`measured` (as the env's infos hold them)."""
+        m = self.measured
+        is_agent = (idx >= 0) & (idx < self.max_agents)
+        live = self.live[sel]
+        rows = np.arange(live.shape[0])[:, None, None]
+        m["own"][sel] = meas.own
+        m["ids"][sel] = idx
+        m["states"][sel] = meas.states
+        m["radii"][sel] = meas.radii
+        m["is_agent"][sel] = is_agent
+        m["active"][sel] = is_agent & live[rows, np.where(is_agent, idx, 0)]
 
     def _reference_now(self, sel: slice | np.ndarray) -> np.ndarray:
         """(B', N, 4) each world's reference state at its current step (as ``Scenario.reference_states``)."""

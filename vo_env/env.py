@@ -129,6 +129,10 @@ COLLISION_MODES = ("continue", "terminate", "end")
 REFERENCE_BLOCK = 64
 
 
+#: Entities measured per agent (``max_neighbors``) unless told otherwise.
+DEFAULT_MAX_NEIGHBORS = 10
+
+
 class VOParallelEnv(ParallelEnv):
     """PettingZoo ParallelEnv of noisy double-integrator agents (see the module docstring)."""
 
@@ -151,7 +155,7 @@ class VOParallelEnv(ParallelEnv):
         max_steps: int | None = None,
         render_mode: str | None = None,
         n_neighbors: int = 4,
-        max_neighbors: int = 10,
+        max_neighbors: int = DEFAULT_MAX_NEIGHBORS,
         sensing_radius: float = 3.0,
         accel_limit: float = 5.0,
         reference_horizon: int = 25,

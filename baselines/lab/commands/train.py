@@ -17,7 +17,8 @@ How it works, in one file (CleanRL style):
   counts *agent*-steps (``n_envs * n_agents`` per env step);
 * ``--batched-worlds B`` replaces both with one ``vo_env.batched_env`` of B worlds behind
   ``agents.batched_vec_env.BatchedVecEnv`` (the same world and observations, stepped in one
-  NumPy call; slots that do not act are padding and are counted apart, ``real_agent_steps``);
+  NumPy call; slots that do not act are padding and are counted apart, ``real_agent_steps``;
+  ``--shield`` gives every world a shield of its own, fed the same measurements);
 * ``--difficulty 0 0.25 0.5 1`` (with ``--batched-worlds`` and stress scenes) is a curriculum:
   the worlds draw their scenes at each difficulty for an equal share of the budget;
 * every ``--eval-every`` agent-steps the current model is saved and evaluated with
@@ -66,6 +67,7 @@ from agents.wrappers import ScaleActions, ScaleObservations
 from baselines.lab.evaluation import EvalSpec, evaluate, summarize
 from baselines.lab.provenance import machine_info, package_version
 from vo_env import validation as check
+from vo_env.env import DEFAULT_MAX_NEIGHBORS
 from vo_env.files import atomic_write_json
 from vo_env.observation import observation_size
 
@@ -105,8 +107,8 @@ class Args:
         "equal share of --total-timesteps (e.g. 0 0.25 0.5 1); evaluation uses the family's default (1)",
     )
     batched_worlds: int = opt(0, "train on one batched env (vo_env.batched) of this many worlds instead of "
-                              "--n-envs ParallelEnvs; world j plays scene j %% len(scenes); not with "
-                              "--shield (0: ParallelEnvs)")  # fmt: skip
+                              "--n-envs ParallelEnvs; world j plays scene j %% len(scenes) "
+                              "(0: ParallelEnvs)")  # fmt: skip
     on_collision: str = opt("terminate", "training env's collision handling (evaluation always uses "
                             "'continue')", choices=("continue", "terminate", "end"))  # fmt: skip
     max_steps: int | None = opt(None, "override the scenario's episode step limit (training envs only)")
@@ -128,7 +130,8 @@ class Args:
     residual: str = opt("none", "'goal': the policy's action is added to the goal tracker's (residual "
                         "learning, agents/residual.py; the model applies it at inference too); 'none': "
                         "the action is the acceleration", choices=RESIDUAL_BASES)  # fmt: skip
-    shield: bool = opt(False, "train with the VO safety shield (baselines.shield.ShieldWrapper) in the loop")
+    shield: bool = opt(False, "train with the VO safety shield in the loop (ParallelEnvs: "
+                       "baselines.shield.ShieldWrapper; batched worlds: one shield per world)")  # fmt: skip
     intervention_penalty: float = opt(0.0, "with --shield: reward minus this times the shield's correction "
                                       "(m/s^2) whenever it intervenes (ShieldWrapper)")  # fmt: skip
     # --- optimisation (shared)
@@ -180,10 +183,6 @@ class Args:
             parse_scene(entry)  # ValueError naming the entry
         if self.batched_worlds < 0:
             raise ValueError("--batched-worlds must be >= 0")
-        if self.batched_worlds and self.shield:
-            raise ValueError(
-                "--batched-worlds cannot be combined with --shield (the shield wraps ParallelEnvs)"
-            )
         if self.batched_worlds and self.batched_worlds < len(self.scenes):
             raise ValueError(f"--batched-worlds ({self.batched_worlds}) must be >= the number of --scenes "
                              f"({len(self.scenes)})")  # fmt: skip
@@ -339,8 +338,14 @@ def make_vec_env(args: Args, env_wrapper: EnvWrapper | None = None) -> MultiAgen
     scenes = scene_list(args)
     if args.batched_worlds:
         if env_wrapper is not None:
-            raise ValueError("--batched-worlds takes no env wrapper (the shield wraps ParallelEnvs)")
+            raise ValueError("--batched-worlds takes no env wrapper (--shield puts one shield per world)")
         options = env_options(args, training=True)
+        shield = None
+        if args.shield:  # measured as a PettingZoo env measures for its shield
+            from baselines.shield import VOShield
+
+            shield = VOShield()
+            options.update(measurements=True, max_neighbors=DEFAULT_MAX_NEIGHBORS)
         del options["scenario"]
         options.pop("n_agents", None)
         # the slots are sized by the hardest stage; training starts at the first
@@ -350,9 +355,9 @@ def make_vec_env(args: Args, env_wrapper: EnvWrapper | None = None) -> MultiAgen
         if args.difficulty:
             batch.set_world_options(world_options(args, args.difficulty[0]))
         encoder = observation_encoder(args, batch.n_neighbors)
-        return BatchedVecEnv(
-            batch, action_scale=batch.accel_limit, encoder=encoder, residual=make_residual(args.residual)
-        )
+        return BatchedVecEnv(batch, action_scale=batch.accel_limit, encoder=encoder,
+                             residual=make_residual(args.residual), shield=shield,
+                             intervention_penalty=args.intervention_penalty)  # fmt: skip
     fns = [make_env_fn(args, env_wrapper, scenes[j % len(scenes)]) for j in range(args.n_envs)]
     return MultiAgentVecEnv(fns)
 
@@ -524,7 +529,7 @@ class TqdmProgress(BaseCallback):
 # ------------------------------------------------------------------------------ main
 def train(args: Args, env_wrapper: EnvWrapper | None = None) -> dict[str, Any]:
     """Run one training; return what goes into ``train.json``."""
-    if env_wrapper is None:
+    if env_wrapper is None and not args.batched_worlds:
         env_wrapper = training_wrapper(args)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
