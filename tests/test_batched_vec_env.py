@@ -103,21 +103,39 @@ def test_a_shielded_world_is_the_shield_wrapped_parallel_env_bit_for_bit():
 
 
 def test_every_world_resets_its_shield_with_its_scenes():
-    """Stress worlds of 2 and 3 agents: each world's shield is reset when its scene ends, so a
-    new scene's entities never meet the last one's tracks; charging proposals are corrected."""
+    """Stress worlds of 2 and 3 agents and different episode ends: each world's own shield is
+    reset once at the start and once per scene that ends in that world (never another world's),
+    and a constant push across the scene is corrected."""
     from baselines.shield import VOShield
 
-    batch = vo_env.batched_env("stress", 2, world_options=[{"n_agents": 2}, {"n_agents": 3}], difficulty=0.3,
-                               max_steps=15, max_neighbors=10, measurements=True)  # fmt: skip
-    venv = BatchedVecEnv(batch, action_scale=batch.accel_limit, shield=VOShield())
+    class CountingShield(VOShield):
+        resets = 0
+
+        def reset(self, env, seed=None):
+            self.resets += 1
+            super().reset(env, seed)
+
+    worlds = [{"n_agents": 2, "max_steps": 20}, {"n_agents": 3, "max_steps": 30}]
+    batch = vo_env.batched_env(
+        "stress", 2, world_options=worlds, difficulty=0.3, max_neighbors=10, measurements=True
+    )
+    venv = BatchedVecEnv(batch, action_scale=batch.accel_limit, shield=CountingShield())
+    ended = np.zeros(2, dtype=int)
+    step = batch.step
+
+    def counting_step(actions):
+        out = step(actions)
+        ended[:] += out[4]["world_done"]
+        return out
+
+    batch.step = counting_step
     venv.seed(3)
     venv.reset()
-    resets = 0
-    for _ in range(40):
-        _, _, dones, infos = venv.step(np.ones((venv.num_envs, 2)))
-        resets += int(dones.all())
+    for _ in range(120):
+        _, _, _, infos = venv.step(np.tile([1.0, 0.3], (venv.num_envs, 1)))
         assert all("shield" in i for i in infos if not i.get("padding"))
-    assert resets >= 2 and venv.shield_interventions > 0
+    assert [shield.resets for shield in venv.shields] == (1 + ended).tolist()
+    assert ended.tolist() == [6, 4] and venv.shield_interventions > 0
 
 
 def test_a_shield_needs_measurements_and_a_penalty_needs_a_shield():
