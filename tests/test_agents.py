@@ -211,6 +211,10 @@ def test_training_on_batched_worlds_with_the_shield_in_the_loop(tmp_path):
     assert len(venv.shields) == 2 and venv.intervention_penalty == 0.05 and venv.env.max_neighbors == 10
     record = train.train(args)
     assert record["args"]["shield"] and "intervention_rate" in record["final_eval"]  # evaluated behind it
+    logged = (tmp_path / "shielded" / "progress.csv").read_text().splitlines()
+    header, first = logged[0].split(","), logged[1].split(",")
+    rate = float(first[header.index("shield/intervention_rate")])
+    assert 0.0 <= rate <= 1.0 and float(first[header.index("shield/correction")]) >= 0.0
     with pytest.raises(ValueError, match="takes no env wrapper"):
         train.make_vec_env(args, train.shield_wrapper())
 

@@ -27,7 +27,8 @@ How it works, in one file (CleanRL style):
 * outputs in ``--out`` (default ``runs/<name>``): ``model.zip``, ``train.json`` (args, timing,
   evaluation history and the final evaluation), ``best_model.zip`` (best periodic evaluation),
   ``progress.csv`` (SB3 training statistics), ``checkpoints/`` and, when the ``tensorboard``
-  package is importable, TensorBoard event files.
+  package is importable, TensorBoard event files (with ``--shield`` also the share of agent-steps
+  the shield changed and its mean correction, ``shield/intervention_rate``, ``shield/correction``).
 
 The same ``--seed`` gives the same run (torch, the policy's sampling and the env noise are all
 seeded; keep ``--torch-threads`` equal too).
@@ -505,6 +506,32 @@ class PeriodicEval(BaseCallback):
         return True
 
 
+class ShieldLog(BaseCallback):
+    """Log the shield's share of agent-steps it changed (``shield/intervention_rate``) and its mean
+    correction (``shield/correction``, m/s^2) per rollout, from the slots' ``info["shield"]``."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.steps = self.interventions = 0
+        self.correction = 0.0
+
+    def _on_step(self) -> bool:
+        for info in self.locals.get("infos", ()):
+            tele = info.get("shield")
+            if tele is not None:
+                self.steps += 1
+                self.interventions += bool(tele["intervened"])
+                self.correction += float(tele["correction"])
+        return True
+
+    def _on_rollout_end(self) -> None:
+        if self.steps:
+            self.logger.record("shield/intervention_rate", self.interventions / self.steps)
+            self.logger.record("shield/correction", self.correction / self.steps)
+        self.steps = self.interventions = 0
+        self.correction = 0.0
+
+
 class TqdmProgress(BaseCallback):
     """A tqdm progress bar in agent-steps (SB3's own bar needs ``rich``)."""
 
@@ -541,7 +568,8 @@ def train(args: Args, env_wrapper: EnvWrapper | None = None) -> dict[str, Any]:
                                           *(["stdout"] if args.verbose else [])]))  # fmt: skip
     slots = venv.num_envs
     evaluator = PeriodicEval(args, out, args.eval_every)
-    callbacks: list[BaseCallback] = [evaluator, *([Curriculum(args)] if args.difficulty else [])]
+    callbacks: list[BaseCallback] = [evaluator, *([Curriculum(args)] if args.difficulty else []),
+                                     *([ShieldLog()] if args.shield else [])]  # fmt: skip
     if args.checkpoint_every:
         callbacks.append(CheckpointCallback(max(args.checkpoint_every // slots, 1), str(out / "checkpoints"),
                                             name_prefix="model"))  # fmt: skip
