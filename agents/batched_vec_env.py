@@ -46,6 +46,7 @@ from agents.residual import GoalResidual
 from agents.vec_env import AgentSlotVecEnv
 from agents.wrappers import checked_scale
 from vo_env.batched import BatchedEnv
+from vo_env.validation import number
 
 #: The entries of a PettingZoo info's ``"neighbors"`` that the shield reads, as the batched env measures them.
 NEIGHBOR_KEYS = ("ids", "states", "radii", "is_agent", "active")
@@ -79,13 +80,12 @@ class BatchedVecEnv(AgentSlotVecEnv):
     ) -> None:
         self.env = env
         self.residual = residual
-        if not (np.isfinite(intervention_penalty) and intervention_penalty >= 0):
-            raise ValueError(f"intervention_penalty must be a number >= 0, got {intervention_penalty!r}")
+        intervention_penalty = number("intervention_penalty", intervention_penalty, minimum=0)
         if intervention_penalty and shield is None:
             raise ValueError("intervention_penalty needs a shield")
         if shield is not None and env.measured is None:
             raise ValueError("a shield needs the batched env's measurements: make it with measurements=True")
-        self.intervention_penalty = float(intervention_penalty)
+        self.intervention_penalty = intervention_penalty
         self.shields = None if shield is None else [copy.deepcopy(shield) for _ in range(env.num_worlds)]
         self._names = [f"agent_{i}" for i in range(env.max_agents)]
         self._measured: dict[str, np.ndarray] | None = None

@@ -110,7 +110,7 @@ from baselines.vo.constraints import (
 )
 from baselines.vo.neighbors import NeighborPipeline
 from baselines.vo.settings import VOSettings
-from vo_env.validation import positive
+from vo_env.validation import number, positive
 
 try:
     import daqp
@@ -584,10 +584,8 @@ class ShieldWrapper(BaseParallelWrapper):
 
     def __init__(self, env: ParallelEnv, shield: VOShield | None = None, intervention_penalty: float = 0.0):
         super().__init__(env)
-        if not np.isfinite(intervention_penalty) or intervention_penalty < 0:
-            raise ValueError(f"intervention_penalty must be a number >= 0, got {intervention_penalty!r}")
         self.shield = shield if shield is not None else VOShield()
-        self.intervention_penalty = float(intervention_penalty)
+        self.intervention_penalty = number("intervention_penalty", intervention_penalty, minimum=0)
         self.last_infos: dict[str, dict] = {}
 
     def reset(self, seed: int | None = None, options: dict | None = None):

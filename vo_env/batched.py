@@ -259,8 +259,7 @@ class BatchedEnv:
         collided = self._contacts(distances)
         obs = self._observe(distances)
         info = {"present": self.world.present.copy(), "live": self.live.copy(), "collision": collided}
-        if self.measured is not None:
-            info["measured"] = {key: value.copy() for key, value in self.measured.items()}
+        self._add_measurements(info)
         return obs, info
 
     def _load(self, j: int, seed: int | None) -> None:
@@ -342,8 +341,7 @@ class BatchedEnv:
             obs[ended] = self._observe(self._distances(ended), ended)
         info["present"] = world.present.copy()
         info["live"] = self.live.copy()
-        if self.measured is not None:
-            info["measured"] = {key: value.copy() for key, value in self.measured.items()}
+        self._add_measurements(info)
         return obs, rewards, terminated, truncated, info
 
     def _validate_actions(self, actions: Any) -> np.ndarray:
@@ -402,6 +400,11 @@ class BatchedEnv:
                                  self.n_neighbors)  # fmt: skip
         obs[~w.present[sel]] = 0.0
         return obs
+
+    def _add_measurements(self, info: dict[str, Any]) -> None:
+        """With ``measurements``: a copy of :attr:`measured` in ``info["measured"]``."""
+        if self.measured is not None:
+            info["measured"] = {key: value.copy() for key, value in self.measured.items()}
 
     def _keep_measurements(self, sel: slice | np.ndarray, idx: np.ndarray, meas: Any) -> None:
         """Store the selected worlds' measurements in :attr:`measured` (as the env's infos hold them)."""
