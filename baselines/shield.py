@@ -124,6 +124,8 @@ SAFE_TOL = 1e-9
 #: A QP solution counts as satisfying a row to this tolerance (m/s), else it is softened.
 SOLVED_TOL = 1e-7
 _EYE2 = np.eye(2)
+#: Statuses that mean the shield could not keep the rows (counted as ``fallback``).
+FALLBACK_STATUSES = ("softened", "brake", "backup", "uncertified")
 
 
 def project_2d(
@@ -196,6 +198,8 @@ class VOShield:
     """
 
     name = "vo-shield"
+    #: how a policy's name reads behind this shield (``goal+shield``).
+    suffix = "+shield"
 
     def __init__(
         self,
@@ -297,7 +301,8 @@ class VOShield:
             out, status, slack, qp_s = self._one_step(hosts, x0, radius, nb, u_c)
         else:
             out, status, slack, qp_s = self._predictive(hosts, x0, radius, nb, u_c)
-        fallback = np.array([st in ("softened", "brake") for st in status]) | ~finite
+        extra = self._certify(hosts, x0, radius, nb, u_c, out, status, slack)
+        fallback = np.array([st in FALLBACK_STATUSES for st in status]) | ~finite
         passed = np.array([st == "pass" for st in status]) & finite
         self.neighbors.remember_softened(hosts, fallback)
         shared = time.perf_counter() - t0 - qp_s.sum()
@@ -324,6 +329,8 @@ class VOShield:
                 "neighbors": int(counts[row]),
                 "status": str(status[row]) if finite[row] else "brake",
             }
+            if extra is not None:
+                info[a].update(extra[row])
         self.last_info = info
         return actions
 
@@ -350,6 +357,11 @@ class VOShield:
                 return f"shield: proposal for {a!r} is not numeric: {u!r}"
             if shape != (2,):
                 return f"shield: proposal for {a!r} must have shape (2,), got {shape}"
+        return None
+
+    def _certify(self, hosts, x0, radius, nb, u_c, out, status, slack) -> list[dict[str, Any]] | None:
+        """Hook after the filter: may change ``out``, ``status`` and ``slack`` in place and return
+        extra telemetry per row (:class:`~baselines.certified.CertifiedShield`); here a no-op."""
         return None
 
     # ------------------------------------------------------------------ variants
@@ -546,7 +558,7 @@ class ShieldedPolicy(Policy):
         super().__init__()
         self.policy = policy
         self.shield = shield if shield is not None else VOShield()
-        self.name = f"{policy.name}+shield"
+        self.name = f"{policy.name}{self.shield.suffix}"
 
     def settings(self) -> dict[str, Any]:
         return {"policy": self.policy.settings(), "shield": self.shield.settings()}

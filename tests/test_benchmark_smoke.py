@@ -140,7 +140,12 @@ def shield_result(tmp_path_factory) -> dict:
 
 def test_shield_benchmark_json(shield_result):
     assert_finite(shield_result)
-    assert [r["variant"] for r in shield_result["rows"]] == ["one-step", "one-step, no barrier", "predictive"]
+    assert [r["variant"] for r in shield_result["rows"]] == [
+        "one-step",
+        "one-step, no barrier",
+        "predictive",
+        "certified",
+    ]
     for row in shield_result["rows"]:
         assert row["shield"]["calls"] == 20
         assert row["shield"]["agent_ms_median"] >= 0 and row["goal"]["agent_ms_median"] >= 0

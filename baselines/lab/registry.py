@@ -12,8 +12,10 @@ random              uniform accelerations in the action box, seeded (attacks a s
 charge              full acceleration toward the nearest measured neighbour (attacks a shield)
 NAME+shield         any policy above behind the VO safety shield (e.g. ``goal+shield``,
                     ``charge+shield``); options go to the shield
+NAME+certified      the same behind the certified shield (backup plans; ``random+certified``)
 ppo:PATH            a saved Stable-Baselines3 model (a pickle: see below)
 ppo+shield:PATH     the same behind the shield
+ppo+certified:PATH  the same behind the certified shield
 ==================  =======================================================================
 
 .. warning::
@@ -60,19 +62,23 @@ def _orca(**kw):
     return ORCAPolicy(**kw)
 
 
-def _shielded(inner: Policy, **kw) -> Policy:
+def _shielded(inner: Policy, suffix: str = "+shield", **kw) -> Policy:
     from baselines.shield import ShieldedPolicy, VOShield
 
+    if suffix == CERTIFIED_SUFFIX:
+        from baselines.certified import CertifiedShield
+
+        return ShieldedPolicy(inner, CertifiedShield(**kw))
     return ShieldedPolicy(inner, VOShield(**kw))
 
 
-def _ppo(path: str, shield: bool, **kw) -> Policy:
+def _ppo(path: str, suffix: str | None, **kw) -> Policy:
     from agents.sb3_policy import SB3Policy
 
-    if kw and not shield:
+    if kw and not suffix:
         raise ValueError(f"takes no options (ppo+shield: takes the shield's), got {', '.join(sorted(kw))}")
     policy = SB3Policy(path)
-    return _shielded(policy, **kw) if shield else policy
+    return _shielded(policy, suffix, **kw) if suffix else policy
 
 
 def _random(**kw):
@@ -87,7 +93,7 @@ def _charge(**kw):
     return ChargePolicy(**kw)
 
 
-#: The base policies; each is also available as ``NAME+shield``.
+#: The base policies; each is also available as ``NAME+shield`` and ``NAME+certified``.
 POLICIES: dict[str, Callable[..., Policy]] = {
     "goal": lambda **kw: GoalTracking(**kw),
     "vo-mpc": _vo_mpc,
@@ -98,18 +104,29 @@ POLICIES: dict[str, Callable[..., Policy]] = {
     "charge": _charge,
 }
 SHIELD_SUFFIX = "+shield"
+CERTIFIED_SUFFIX = "+certified"
+_SUFFIXES = (SHIELD_SUFFIX, CERTIFIED_SUFFIX)
 
 
 def policy_names() -> list[str]:
     """Every name :func:`make_policy` takes (``PATH`` stands for a model file)."""
-    return [*POLICIES, *(f"{name}{SHIELD_SUFFIX}" for name in POLICIES), "ppo:PATH", "ppo+shield:PATH"]
+    wrapped = [f"{name}{suffix}" for suffix in _SUFFIXES for name in POLICIES]
+    return [*POLICIES, *wrapped, "ppo:PATH", *(f"ppo{suffix}:PATH" for suffix in _SUFFIXES)]
+
+
+def _split(name: str) -> tuple[str, str | None]:
+    """``(base, suffix)`` of a policy name: ``goal+certified`` -> ``("goal", "+certified")``."""
+    for suffix in _SUFFIXES:
+        if name.endswith(suffix):
+            return name.removesuffix(suffix), suffix
+    return name, None
 
 
 def is_policy_name(name: str) -> bool:
-    """True if :func:`make_policy` knows ``name`` (any path after ``ppo:`` / ``ppo+shield:``)."""
-    if name.startswith(("ppo:", "ppo+shield:")):
+    """True if :func:`make_policy` knows ``name`` (any path after ``ppo:`` / ``ppo+shield:`` / ...)."""
+    if name.startswith(("ppo:", *(f"ppo{suffix}:" for suffix in _SUFFIXES))):
         return len(name.split(":", 1)[1]) > 0
-    return name.removesuffix(SHIELD_SUFFIX) in POLICIES
+    return _split(name)[0] in POLICIES
 
 
 def make_policy(name: str, **options: Any) -> Policy:
@@ -121,12 +138,12 @@ def make_policy(name: str, **options: Any) -> Policy:
     if not is_policy_name(name):
         raise ValueError(f"unknown policy {name!r}; known: {', '.join(policy_names())}")
     try:
-        if name.startswith("ppo:"):
-            return _ppo(name[4:], shield=False, **options)
-        if name.startswith("ppo+shield:"):
-            return _ppo(name[len("ppo+shield:") :], shield=True, **options)
-        if name.endswith(SHIELD_SUFFIX):
-            return _shielded(POLICIES[name.removesuffix(SHIELD_SUFFIX)](), **options)
+        head, path = name.split(":", 1) if name.startswith("ppo") and ":" in name else (name, None)
+        base, suffix = _split(head)
+        if path is not None:
+            return _ppo(path, suffix, **options)
+        if suffix:
+            return _shielded(POLICIES[base](), suffix, **options)
         return POLICIES[name](**options)
     except ImportError as exc:
         raise ValueError(f"policy {name!r} is not available here: {exc}") from None

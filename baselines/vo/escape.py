@@ -34,34 +34,59 @@ ESCAPE_FROM = ("any", "passive")
 
 def escape_candidates(
     x0: np.ndarray, horizon: int, dt: float, u_max: float, n_directions: int = N_DIRECTIONS,
-    escape_speed: float = ESCAPE_SPEED,
+    escape_speed: float = ESCAPE_SPEED, flee_steps: int | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
     """Candidate trajectories and inputs of hosts in states ``x0`` (A, 4).
+
+    ``flee_steps`` (None: flee to the end) makes every flee candidate brake from that step on,
+    so that it ends at rest (the certified shield's backups, :mod:`baselines.vo.backup`).
 
     Returns:
         ``(x, u)``: (A, C, N+1, 4) states (step 0 = ``x0``) and (A, C, N, 2) inputs (m/s^2), with
         C = ``n_directions`` + 1 (brake first). Exact double-integrator steps with ZOH.
     """
     a_count = x0.shape[0]
-    theta = 2.0 * np.pi * np.arange(n_directions) / n_directions
-    dirs = np.stack([np.cos(theta), np.sin(theta)], axis=-1)
-    dirs = dirs / np.abs(dirs).max(axis=-1, keepdims=True)  # the box's corner or side
+    dirs = flee_directions(n_directions)
     c_count = n_directions + 1
     x = np.empty((a_count, c_count, horizon + 1, 4))
     u = np.empty((a_count, c_count, horizon, 2))
     x[:, :, 0] = x0[:, None, :]
     for k in range(horizon):
         v = x[:, :, k, 2:]
-        speed = np.linalg.norm(v, axis=-1, keepdims=True)
-        # brake: the input that stops within this step if it can, else full braking
-        brake = np.clip(-v / dt, -u_max, u_max)
-        flee = u_max * np.broadcast_to(dirs[None], (a_count, n_directions, 2))
-        flee = np.where(speed[:, 1:] >= escape_speed, 0.0, flee)
-        step_u = np.concatenate([brake[:, :1], flee], axis=1)
+        step_u = candidate_inputs(v, k, dirs, dt, u_max, escape_speed, flee_steps)
         u[:, :, k] = step_u
         x[:, :, k + 1, 2:] = v + dt * step_u
         x[:, :, k + 1, :2] = x[:, :, k, :2] + dt * v + 0.5 * dt * dt * step_u
     return x, u
+
+
+def flee_directions(n_directions: int) -> np.ndarray:
+    """(n, 2) flee directions ``theta_c = 2 pi c / n``, scaled to the box's corner or side."""
+    theta = 2.0 * np.pi * np.arange(n_directions) / n_directions
+    dirs = np.stack([np.cos(theta), np.sin(theta)], axis=-1)
+    return dirs / np.abs(dirs).max(axis=-1, keepdims=True) if n_directions else dirs
+
+
+def candidate_inputs(
+    v: np.ndarray, k: int, dirs: np.ndarray, dt: float, u_max: float, escape_speed: float,
+    flee_steps: int | None = None,
+) -> np.ndarray:  # fmt: skip
+    """Inputs (m/s^2) of the candidates at their step ``k`` (0-based) from velocities ``v``.
+
+    Args:
+        v: (A, 1 + n, 2) the candidates' velocities (m/s): brake first, then one per row of
+            ``dirs`` (n, 2). Returns (A, 1 + n, 2): the brake is the input that stops within
+            this step if it can, else full braking per axis; a flee candidate applies
+            ``u_max * dir`` until its speed reaches ``escape_speed`` (then 0), and brakes from
+            step ``flee_steps`` on (if given).
+    """
+    brake = np.clip(-v / dt, -u_max, u_max)
+    if flee_steps is not None and k >= flee_steps:
+        return brake
+    speed = np.linalg.norm(v, axis=-1, keepdims=True)
+    flee = u_max * np.broadcast_to(dirs[None], (v.shape[0], len(dirs), 2))
+    flee = np.where(speed[:, 1:] >= escape_speed, 0.0, flee)
+    return np.concatenate([brake[:, :1], flee], axis=1)
 
 
 def predicted_clearance(

@@ -1053,7 +1053,7 @@ class ShieldTiming(Policy):
 
 @benchmark(
     "shield",
-    "VOShield filter cost per agent-step on paper4 (one-step and predictive), intervention rate",
+    "VOShield filter cost per agent-step on paper4 (one-step, predictive, certified), intervention rate",
     arg("--episodes", type=check.cli_int(1), default=10, help="episodes per variant (seeds seed, seed+1 ..)"),
     CUT_STEPS,
     arg(
@@ -1071,6 +1071,7 @@ def shield_benchmark(args: argparse.Namespace) -> BenchResult:
     The variants' episodes are interleaved (seed by seed) so that both see the same machine load.
     """
     import vo_env
+    from baselines.certified import CertifiedShield
     from baselines.goal import GoalTracking
     from baselines.lab.evaluation import run_episode
     from baselines.shield import VOShield
@@ -1080,14 +1081,15 @@ def shield_benchmark(args: argparse.Namespace) -> BenchResult:
     env_options: dict[str, Any] = {"noise_scale": 1.0}
     if args.steps is not None:
         env_options["max_steps"] = args.steps
-    # name -> (horizon, shield options): the default one-step filter, the same without its
-    # braking barrier (what the barrier costs), and the predictive filter
-    settings = {"one-step": (1, {}), "one-step, no barrier": (1, {"barrier": False}),
-                "predictive": (args.predictive_horizon, {})}  # fmt: skip
-    variants = {name: horizon for name, (horizon, _) in settings.items()}
+    # name -> (horizon, shield class, options): the default one-step filter, the same without
+    # its braking barrier (what the barrier costs), the predictive filter and the certified one
+    settings = {"one-step": (1, VOShield, {}), "one-step, no barrier": (1, VOShield, {"barrier": False}),
+                "predictive": (args.predictive_horizon, VOShield, {}),
+                "certified": (1, CertifiedShield, {})}  # fmt: skip
+    variants = {name: horizon for name, (horizon, _, _) in settings.items()}
     envs = {name: vo_env.parallel_env(args.scenario, **env_options) for name in variants}
-    policies = {name: ShieldTiming(GoalTracking(), VOShield(horizon=h, **opts))
-                for name, (h, opts) in settings.items()}  # fmt: skip
+    policies = {name: ShieldTiming(GoalTracking(), kind(horizon=h, **opts))
+                for name, (h, kind, opts) in settings.items()}  # fmt: skip
     episodes: dict[str, list[dict[str, Any]]] = {name: [] for name in variants}
     for e in range(args.episodes):
         for name in variants:

@@ -1,0 +1,218 @@
+"""The certified shield: the one-step VO filter plus a backup that must stay possible (docs/design.md s.8).
+
+Every call, after the VO filter of :class:`~baselines.shield.VOShield`, each agent's action is
+checked by :func:`~baselines.vo.backup.certify`: from the state the action leads to, some
+backup of the family (brake at once, or swerve for ``flee_time`` and brake) must keep every
+tracked neighbour out of the chance-constrained contact distance for ``backup_time`` seconds.
+
+Order of choice per agent:
+
+1. the proposal, if it passes the VO rows and is certified (status ``"pass"``);
+2. the filter's correction, if it is certified (its own status: ``"projected"``/``"softened"``);
+3. the certified action nearest the proposal among braking, blends of the proposal and the
+   correction toward braking, and a ``grid x grid`` lattice of the input box, preferring those
+   that satisfy the VO rows (status ``"certified"``; one that does not: ``"softened"``);
+4. if none is certified: the stored backup of the last certified step, executed in feedback
+   on the measured velocity (status ``"backup"``); with no stored backup (the first step of an
+   episode already in conflict), the candidate of least risk (also ``"backup"``).
+
+Never a silently softened filter: an action that violates the VO rows is applied only when a
+backup from it is certified, or as the execution of a backup.
+
+Telemetry per agent (added to :attr:`VOShield.last_info`): ``certified`` (the applied action
+is certified), ``backup`` (a backup is being executed), ``risk`` (union-bound contact
+probability of this step under the Gaussian model, :func:`~baselines.vo.backup.step_risk`) and
+``risk_spent`` (its sum over the episode so far: a bound on the probability that this agent has
+touched anyone).
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from typing import Any
+
+import numpy as np
+
+from baselines.shield import SAFE_TOL, VOShield
+from baselines.vo.backup import (
+    BACKUP_TIME,
+    FLEE_TIME,
+    N_BACKUP_DIRECTIONS,
+    backup_input,
+    backup_plans,
+    check_paths,
+    follow_backups,
+    input_spread,
+    neighbor_paths,
+    relative_sigma,
+    step_risk,
+)
+from baselines.vo.constraints import NeighborSet
+from baselines.vo.settings import VOSettings
+from vo_env.validation import integer, number, positive
+
+__all__ = ["GRID", "CertifiedShield"]
+
+#: Lattice points per axis of the input box searched when neither proposal nor correction certifies.
+GRID = 7
+#: Fractions of the way from the proposal (and from the correction) toward braking, also searched.
+BLENDS = (0.25, 0.5, 0.75)
+
+
+class CertifiedShield(VOShield):
+    """The one-step VO shield with certified backups (see the module docstring).
+
+    Args:
+        settings, **options: as :class:`~baselines.shield.VOShield` (``horizon`` must be 1).
+        backup_time: s, > 0, how long each backup is checked; it must leave time to stop
+            (a backup ends at rest if the speed is at most ``a_max (backup_time - flee_time)``).
+        flee_time: s, in [0, backup_time), how long a swerving backup accelerates.
+        n_directions: swerve directions (0..64; 0 leaves braking as the only backup).
+        grid: lattice points per axis (2..41) searched when the proposal and the filter's
+            correction are not certified.
+    """
+
+    name = "vo-shield-certified"
+    suffix = "+certified"
+
+    def __init__(
+        self,
+        settings: VOSettings | None = None,
+        *,
+        backup_time: float = BACKUP_TIME,
+        flee_time: float = FLEE_TIME,
+        n_directions: int = N_BACKUP_DIRECTIONS,
+        grid: int = GRID,
+        **options: Any,
+    ) -> None:
+        super().__init__(settings, **options)
+        if self.horizon != 1:
+            raise ValueError(f"CertifiedShield certifies the one-step filter: horizon must be 1, "
+                             f"got {self.horizon}")  # fmt: skip
+        self.backup_time = positive("backup_time", backup_time, maximum=60.0, unit="s")
+        self.flee_time = number("flee_time", flee_time, minimum=0.0, maximum=60.0, unit="s")
+        if self.flee_time >= self.backup_time:
+            raise ValueError(f"flee_time ({self.flee_time} s) must be shorter than backup_time "
+                             f"({self.backup_time} s)")  # fmt: skip
+        self.n_directions = integer("n_directions", n_directions, minimum=0, maximum=64)
+        self.grid = integer("grid", grid, minimum=2, maximum=41)
+
+    def settings(self) -> dict[str, Any]:
+        certify_settings = {"backup_time": self.backup_time, "flee_time": self.flee_time,
+                            "n_directions": self.n_directions, "grid": self.grid}  # fmt: skip
+        return {**super().settings(), "certify": certify_settings}
+
+    def reset(self, env, seed: int | None = None) -> None:
+        super().reset(env, seed)
+        self._steps = max(1, round(self.backup_time / self.dt))
+        self._flee_steps = round(self.flee_time / self.dt)
+        self._margin = float(self._builder_options["safety_margin"])
+        axis = np.linspace(-self.u_max, self.u_max, self.grid)
+        self._lattice = np.stack(np.meshgrid(axis, axis, indexing="ij"), axis=-1).reshape(-1, 2)
+        #: agent index -> (backup index, its next step): the backup promised by the last certified step
+        self._backups: dict[int, tuple[int, int]] = {}
+        self._risk_spent = np.zeros(env.scenario.n_agents)
+
+    # ------------------------------------------------------------------ the hook
+    def _plans(self, x0: np.ndarray, inputs: np.ndarray) -> np.ndarray:
+        """(A, C, B, S+1, 2) backup paths (m) after inputs (A, C, 2) from states x0 (A, 4)."""
+        x1 = x0[:, None] @ self._A.T + inputs @ self._B.T
+        return backup_plans(x1, self._steps, self.dt, self.u_max, self.n_directions, self._flee_steps)
+
+    def _certify(self, hosts, x0, radius, nb, u_c, out, status, slack) -> list[dict[str, Any]]:
+        A = len(hosts)
+        # the certificate's model: agents filtered in this call run this shield; the filter's own
+        # ``active`` also drops neighbours it softened last step
+        nb = replace(nb, active=nb.valid & np.isin(nb.ids, hosts))
+        paths = neighbor_paths(nb, self._steps, self.dt, self.u_max)
+        sigma = relative_sigma(x0, nb, self.noise, self.dt, self._steps, self.u_max)
+        spread = input_spread(nb, self._steps, self.dt, self.u_max)
+        # every agent's committed path: the backup it stored last step, executed from its state now
+        committed: dict[int, np.ndarray] = {}
+        holders = [row for row in range(A) if int(hosts[row]) in self._backups]
+        if holders:
+            b, start = np.array([self._backups[int(hosts[row])] for row in holders]).T
+            followed = follow_backups(x0[holders], b, start, self._steps, self.dt, self.u_max,
+                                      self.n_directions, self._flee_steps)  # fmt: skip
+            committed = {int(hosts[row]): followed[i] for i, row in enumerate(holders)}
+        kept = np.where(
+            np.array([st == "pass" for st in status])[:, None], u_c, out
+        )  # what the filter applies
+        plans = self._plans(x0, kept[:, None])
+        g, h = self.last_rows["g"], self.last_rows["h"]
+        certified = np.zeros(A, dtype=bool)
+        executing = np.zeros(A, dtype=bool)
+        for row in range(A):  # in order: each agent is certified against the choices made before it
+            for k in np.flatnonzero(nb.active[row]):
+                j = int(nb.ids[row, k])
+                if j in committed:  # decided this call, or holding a backup it will execute if it must
+                    paths[row, k], spread[row, k] = committed[j], 0.0
+            host = int(hosts[row])
+            one = np.array([row])
+            model = (paths[one], sigma[one], spread[one])
+            u, status[row], certified[row], executing[row], backup, path = self._choose(
+                row, host, x0, radius, nb.take(one), model, u_c, kept[row], status[row], plans[one]
+            )
+            out[row] = u
+            slack[row] = max(0.0, float(np.max(h[row] - g[row] @ u, initial=0.0)))
+            if executing[row]:  # the stored backup, one step further; others already assumed it
+                b, step = self._backups[host]
+                self._backups[host] = (b, step + 1)
+            elif certified[row]:
+                self._backups[host] = (backup, 0)
+                committed[host] = path
+            else:  # uncertified: no promise to keep; neighbours deciding later model it as braking
+                self._backups.pop(host, None)
+                committed.pop(host, None)
+        x1 = x0 @ self._A.T + out @ self._B.T
+        risk = step_risk(x1, radius, nb, paths, sigma)
+        self._risk_spent[hosts] += risk
+        return [{"certified": bool(certified[row]), "backup": bool(executing[row]), "risk": float(risk[row]),
+                 "risk_spent": float(self._risk_spent[hosts[row]])} for row in range(A)]  # fmt: skip
+
+    def _choose(self, row, host, x0, radius, nb, model, u_c, kept, status, plans):
+        """``(u, status, certified, executing, backup, path)`` of one agent (module docstring, steps 1-4).
+
+        ``kept`` (2,) is the filter's action and ``plans`` (1, 1, B, S+1, 2) its backups; ``path``
+        (S+1, 2) is the chosen backup's (None unless a new one is certified).
+        """
+        sel = np.flatnonzero(nb.valid[0])  # only the slots in use (most of K are empty)
+        if not len(sel):  # nothing to meet: braking is a backup of everything
+            return kept, status, True, False, 0, plans[0, 0, 0]
+        nb = NeighborSet(*(field[:, sel] for field in (nb.ids, nb.valid, nb.mean, nb.pos_cov, nb.vel_cov,
+                                                         nb.radii, nb.active)))  # fmt: skip
+        model = tuple(m[:, sel] for m in model)
+        x0r, radius_r = x0[row : row + 1], radius[row : row + 1]
+        q, margin = self._barrier_q, self._margin
+        first = check_paths(plans, x0r, radius_r, nb, *model, q, margin)
+        if first.certified[0, 0]:
+            b = int(first.backup[0, 0])
+            return kept, status, True, False, b, plans[0, 0, b]
+        brake = np.clip(-x0[row, 2:] / self.dt, -self.u_max, self.u_max)
+        blends = [(1 - a) * u + a * brake for u in (u_c[row], kept) for a in BLENDS]
+        cand = np.concatenate([brake[None], np.array(blends), self._lattice])  # (C, 2)
+        searched = self._plans(x0r, cand[None])
+        check = check_paths(searched, x0r, radius_r, nb, *model, q, margin)
+        ok = check.certified[0]
+        if ok.any():
+            g, h = self.last_rows["g"][row], self.last_rows["h"][row]
+            violation = np.max(h[None] - cand @ g.T, axis=1, initial=0.0)
+            keeps_rows = ok & (violation <= SAFE_TOL)
+            pool = np.flatnonzero(keeps_rows if keeps_rows.any() else ok)
+            c = int(pool[np.argmin(np.linalg.norm(cand[pool] - u_c[row], axis=1))])
+            b = int(check.backup[0, c])
+            return cand[c], "certified" if keeps_rows.any() else "softened", True, False, b, searched[0, c, b]
+        stored = self._backups.get(host)
+        if stored is not None:  # execute it while its certificate still holds under the model of now
+            b, step = stored
+            rest = follow_backups(x0r, np.array([b]), np.array([step]), self._steps, self.dt, self.u_max,
+                                  self.n_directions, self._flee_steps)  # fmt: skip
+            if check_paths(rest[:, None, None], x0r, radius_r, nb, *model, q, margin).certified[0, 0]:
+                u = backup_input(
+                    x0[row, 2:], b, step, self.dt, self.u_max, self.n_directions, self._flee_steps
+                )
+                return u, "backup", True, True, b, None
+        # outside the guarantee (no backup yet, or its assumptions broke): the least-risk candidate
+        risk = np.concatenate([first.risk[0], check.risk[0]])
+        u = np.concatenate([kept[None], cand])[int(np.argmin(risk))]
+        return u, "uncertified", False, False, -1, None
