@@ -1,23 +1,32 @@
 """The certified shield: the one-step VO filter plus a backup that must stay possible (docs/design.md s.8).
 
 Every call, after the VO filter of :class:`~baselines.shield.VOShield`, each agent's action is
-checked by :func:`~baselines.vo.backup.certify`: from the state the action leads to, some
+checked by :func:`~baselines.vo.backup.check_paths`: from the state the action leads to, some
 backup of the family (brake at once, or swerve for ``flee_time`` and brake) must keep every
 tracked neighbour out of the chance-constrained contact distance for ``backup_time`` seconds.
 
+Neighbour model: entities that are not filtered in the same call keep their estimated velocity
+(movers, static discs, finished agents). The agents of the call are decided in order; toward
+agent ``j`` the host takes the path ``j`` committed to: the backup it chose this call if it was
+decided before the host, else the remainder of the backup it stored on the last call (what it
+executes if it finds nothing better, so the pair's two checks use the same two paths); an agent
+with neither is taken at constant velocity for one step and then braking, with the margin of
+:func:`~baselines.vo.backup.input_spread` for the input of that step.
+
 Order of choice per agent:
 
-1. the proposal, if it passes the VO rows and is certified (status ``"pass"``);
-2. the filter's correction, if it is certified (its own status: ``"projected"``/``"softened"``);
-3. the certified action nearest the proposal among braking, blends of the proposal and the
+1. the filter's action (the proposal if it passed, else the correction), if it is certified
+   (its own status: ``"pass"``, ``"projected"`` or ``"softened"``);
+2. the certified action nearest the proposal among braking, blends of the proposal and of the
    correction toward braking, and a ``grid x grid`` lattice of the input box, preferring those
    that satisfy the VO rows (status ``"certified"``; one that does not: ``"softened"``);
-4. if none is certified: the stored backup of the last certified step, executed in feedback
-   on the measured velocity (status ``"backup"``); with no stored backup (the first step of an
-   episode already in conflict), the candidate of least risk (also ``"backup"``).
+3. if none is certified: the stored backup, executed in feedback on the measured velocity, if
+   what remains of it is still certified under the model of now (status ``"backup"``);
+4. otherwise (no stored backup, or its assumptions broke: a neighbour appeared, a mover
+   turned) the candidate of least risk, reported as ``"uncertified"`` (``certified=False``).
 
-Never a silently softened filter: an action that violates the VO rows is applied only when a
-backup from it is certified, or as the execution of a backup.
+Never a silently softened filter: every applied action is certified, the execution of a
+certified backup, or reported as outside the guarantee.
 
 Telemetry per agent (added to :attr:`VOShield.last_info`): ``certified`` (the applied action
 is certified), ``backup`` (a backup is being executed), ``risk`` (union-bound contact

@@ -6,13 +6,13 @@ swerve along one of ``n_directions`` directions for ``flee_steps`` steps and the
 *certified* when, from the state it leads to, at least one backup keeps every tracked neighbour
 outside the chance-constrained contact distance over the whole backup::
 
-    |p_i(t) - p_j(t)| >= r_i + r_j + margin + q sigma_ij(t)      for t = dt, 2 dt, ..., T
+    |p_i(t) - p_j(t)| >= r_i + r_j + margin + q sigma_ij(t) + e_j(t)      for t = dt, 2 dt, ..., T
 
-with neighbours following a worst-case-free but explicit model: entities that do not avoid
-(obstacles, movers, finished agents) keep their estimated velocity; agents that run the shield
-keep theirs for one step and then brake (they hold certified backups of their own).
-``sigma_ij(t)`` is the standard deviation of the relative position (estimate error now,
-propagated velocity error, both agents' process noise and the host's own measurement noise);
+against an explicit model of each neighbour's path (:func:`neighbor_paths`: constant velocity
+for entities that do not avoid; one step at constant velocity and then braking for agents that
+do, with ``e_j(t)`` from :func:`input_spread` bounding what any input of that step changes; the
+certified shield replaces the latter by the paths those agents committed to).
+``sigma_ij(t)`` is the standard deviation of the relative position (:func:`relative_sigma`);
 ``q`` is the Gaussian quantile of the per-pair risk. A pair already closer than that distance
 passes at a time step where the backup keeps it no closer than it is now.
 
