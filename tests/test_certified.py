@@ -156,6 +156,15 @@ def test_a_pair_already_too_close_passes_while_it_gets_no_closer():
     assert not check(host, [A_MAX, 0.0], nb, n_directions=0).certified[0, 0]  # closing in
 
 
+def test_toward_an_avoiding_agent_the_host_only_must_not_be_the_one_closing_in():
+    host = [0.0, 0.0, 0.0, 0.0]
+    state = [0.24, 0.0, -0.5, 0.0]  # too close already, and coming nearer
+    agent, mover = one_neighbor(state, active=True), one_neighbor(state, active=False)
+    assert check(host, [0.0, 0.0], agent, n_directions=0).certified[0, 0]  # it closes in, not the host
+    assert not check(host, [0.0, 0.0], mover, n_directions=0).certified[0, 0]  # a mover keeps coming
+    assert not check(host, [A_MAX, 0.0], agent, n_directions=0).certified[0, 0]  # the host closes in
+
+
 def test_step_risk_is_the_gaussian_tail_of_the_gap():
     nb = one_neighbor([0.5, 0.0, 0.0, 0.0])
     paths = neighbor_paths(nb, 1, DT, A_MAX)

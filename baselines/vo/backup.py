@@ -14,7 +14,9 @@ do, with ``e_j(t)`` from :func:`input_spread` bounding what any input of that st
 certified shield replaces the latter by the paths those agents committed to).
 ``sigma_ij(t)`` is the standard deviation of the relative position (:func:`relative_sigma`);
 ``q`` is the Gaussian quantile of the per-pair risk. A pair already closer than that distance
-passes at a time step where the backup keeps it no closer than it is now.
+passes at a time step where the backup keeps it no closer than it is now, or, toward an agent
+that avoids (which certifies itself), where the gap has shrunk by no more than that agent's
+own displacement: the host is not the one closing in.
 
 Times: index ``t`` of a path is time ``(1 + t) dt`` from now (``t = 0`` is the state after
 the step being certified). Shapes: A hosts, C candidates per host, B = ``n_directions + 1``
@@ -246,6 +248,10 @@ def check_paths(
     need = contact + margin + (q * sigma + spread)[:, None, None]
     now = np.linalg.norm(x0[:, None, :2] - nb.mean[:, :, 0, :2], axis=-1)[:, None, None, :, None]
     ok = (dist >= need) | (dist >= now)
+    # toward an agent that avoids, a pair already too close passes while the host is not the one
+    # closing in: the gap may shrink by no more than the neighbour's own displacement
+    own = np.linalg.norm(paths - nb.mean[:, :, :1, :2], axis=-1)[:, None, None]  # (A, 1, 1, K, S+1)
+    ok |= nb.active[:, None, None, :, None] & (dist >= now - own)
     ok |= ~nb.valid[:, None, None, :, None]
     clear = ok.all(axis=(3, 4))  # (A, C, B)
     pair_risk = ndtr(-(dist - contact) / sigma[:, None, None]).max(axis=4)
