@@ -53,10 +53,10 @@ from baselines.vo.backup import (
     follow_backups,
     input_spread,
     neighbor_paths,
+    noise_tables,
     relative_sigma,
     step_risk,
 )
-from baselines.vo.constraints import NeighborSet
 from baselines.vo.settings import VOSettings
 from vo_env.validation import integer, number, positive
 
@@ -116,6 +116,7 @@ class CertifiedShield(VOShield):
         self._steps = max(1, round(self.backup_time / self.dt))
         self._flee_steps = round(self.flee_time / self.dt)
         self._margin = float(self._builder_options["safety_margin"])
+        self._noise_tables = noise_tables(self.noise, self.dt, self._steps)  # fixed for the episode
         axis = np.linspace(-self.u_max, self.u_max, self.grid)
         self._lattice = np.stack(np.meshgrid(axis, axis, indexing="ij"), axis=-1).reshape(-1, 2)
         #: agent index -> (backup index, its next step): the backup promised by the last certified step
@@ -134,7 +135,7 @@ class CertifiedShield(VOShield):
         # ``active`` also drops neighbours it softened last step
         nb = replace(nb, active=nb.valid & np.isin(nb.ids, hosts))
         paths = neighbor_paths(nb, self._steps, self.dt, self.u_max)
-        sigma = relative_sigma(x0, nb, self.noise, self.dt, self._steps, self.u_max)
+        sigma = relative_sigma(x0, nb, self.noise, self.dt, self._steps, self.u_max, self._noise_tables)
         spread = input_spread(nb, self._steps, self.dt, self.u_max)
         # every agent's committed path: the backup it stored last step, executed from its state now
         committed: dict[int, np.ndarray] = {}
@@ -144,9 +145,7 @@ class CertifiedShield(VOShield):
             followed = follow_backups(x0[holders], b, start, self._steps, self.dt, self.u_max,
                                       self.n_directions, self._flee_steps)  # fmt: skip
             committed = {int(hosts[row]): followed[i] for i, row in enumerate(holders)}
-        kept = np.where(
-            np.array([st == "pass" for st in status])[:, None], u_c, out
-        )  # what the filter applies
+        kept = out.copy()  # what the filter applies (``u_c`` itself where the proposal passed)
         plans = self._plans(x0, kept[:, None])
         g, h = self.last_rows["g"], self.last_rows["h"]
         certified = np.zeros(A, dtype=bool)
@@ -188,8 +187,7 @@ class CertifiedShield(VOShield):
         sel = np.flatnonzero(nb.valid[0])  # only the slots in use (most of K are empty)
         if not len(sel):  # nothing to meet: braking is a backup of everything
             return kept, status, True, False, 0, plans[0, 0, 0]
-        nb = NeighborSet(*(field[:, sel] for field in (nb.ids, nb.valid, nb.mean, nb.pos_cov, nb.vel_cov,
-                                                         nb.radii, nb.active)))  # fmt: skip
+        nb = nb.slots(sel)
         model = tuple(m[:, sel] for m in model)
         x0r, radius_r = x0[row : row + 1], radius[row : row + 1]
         q, margin = self._barrier_q, self._margin

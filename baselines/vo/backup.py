@@ -97,7 +97,7 @@ def backup_input(
 
 def follow_backups(
     x: np.ndarray, backup: np.ndarray, start: np.ndarray, steps: int, dt: float, u_max: float,
-    n_directions: int = N_BACKUP_DIRECTIONS, flee_steps: int = 8,
+    n_directions: int = N_BACKUP_DIRECTIONS, flee_steps: int = 8, escape_speed: float = BACKUP_ESCAPE_SPEED,
 ) -> np.ndarray:  # fmt: skip
     """(M, steps+1, 2) positions (m) at times ``(1 + t) dt`` of M bodies executing their backups.
 
@@ -106,14 +106,12 @@ def follow_backups(
     """
     dirs = flee_directions(n_directions)
     state = np.array(x, dtype=float)
-    b = np.asarray(backup)
+    rows, b, start = np.arange(len(state)), np.asarray(backup), np.asarray(start)
     out = np.empty((len(state), steps + 1, 2))
     for t in range(steps + 1):
         v = state[:, 2:]
-        u = np.clip(-v / dt, -u_max, u_max)
-        flee = (b > 0) & (np.asarray(start) + t < flee_steps)
-        if flee.any():
-            u[flee] = u_max * dirs[b[flee] - 1]
+        vs = np.broadcast_to(v[:, None], (len(state), n_directions + 1, 2))
+        u = candidate_inputs(vs, start + t, dirs, dt, u_max, escape_speed, flee_steps)[rows, b]
         state[:, :2] += dt * v + 0.5 * dt * dt * u
         state[:, 2:] += dt * u
         out[:, t] = state[:, :2]
@@ -182,8 +180,9 @@ def noise_tables(noise: NoiseSpec, dt: float, steps: int) -> tuple[np.ndarray, n
 
 
 def relative_sigma(
-    x0: np.ndarray, nb: NeighborSet, noise: NoiseSpec, dt: float, steps: int, u_max: float
-) -> np.ndarray:
+    x0: np.ndarray, nb: NeighborSet, noise: NoiseSpec, dt: float, steps: int, u_max: float,
+    tables: tuple[np.ndarray, np.ndarray] | None = None,
+) -> np.ndarray:  # fmt: skip
     """(A, K, steps+1) standard deviation (m) of the host-neighbour offset at times ``(1 + t) dt``.
 
     ``sigma^2 = P_i(t) + P_j(t) + lambda(S) + (s_p + s_v min(t, T_j))^2``:
@@ -196,9 +195,10 @@ def relative_sigma(
       of the largest eigenvalues of ``nb.pos_cov`` and of the first ``nb.vel_cov``), carried
       until the neighbour stops (``T_j``; never, for one that does not avoid).
 
-    ``lambda``: largest eigenvalue. Every ``sigma`` is at least :data:`MIN_SIGMA`.
+    ``lambda``: largest eigenvalue. Every ``sigma`` is at least :data:`MIN_SIGMA`. ``tables``:
+    :func:`noise_tables` of the same ``noise``, ``dt`` and ``steps``, if already computed.
     """
-    open_, closed = noise_tables(noise, dt, steps)
+    open_, closed = tables if tables is not None else noise_tables(noise, dt, steps)
     t = np.arange(steps + 1)
     never = steps + 1
 

@@ -106,6 +106,12 @@ class NeighborSet:
         return NeighborSet(self.ids[rows], self.valid[rows], self.mean[rows], self.pos_cov[rows],
                            self.vel_cov[rows], self.radii[rows], self.active[rows])  # fmt: skip
 
+    def slots(self, columns: np.ndarray) -> NeighborSet:
+        """The same hosts with only the neighbour slots in ``columns`` (an index array into K)."""
+        return NeighborSet(self.ids[:, columns], self.valid[:, columns], self.mean[:, columns],
+                           self.pos_cov[:, columns], self.vel_cov[:, columns], self.radii[:, columns],
+                           self.active[:, columns])  # fmt: skip
+
     @property
     def counts(self) -> np.ndarray:
         return self.valid.sum(axis=1)

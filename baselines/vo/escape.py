@@ -68,25 +68,30 @@ def flee_directions(n_directions: int) -> np.ndarray:
 
 
 def candidate_inputs(
-    v: np.ndarray, k: int, dirs: np.ndarray, dt: float, u_max: float, escape_speed: float,
+    v: np.ndarray, k: int | np.ndarray, dirs: np.ndarray, dt: float, u_max: float, escape_speed: float,
     flee_steps: int | None = None,
 ) -> np.ndarray:  # fmt: skip
     """Inputs (m/s^2) of the candidates at their step ``k`` (0-based) from velocities ``v``.
 
     Args:
         v: (A, 1 + n, 2) the candidates' velocities (m/s): brake first, then one per row of
-            ``dirs`` (n, 2). Returns (A, 1 + n, 2): the brake is the input that stops within
-            this step if it can, else full braking per axis; a flee candidate applies
-            ``u_max * dir`` until its speed reaches ``escape_speed`` (then 0), and brakes from
-            step ``flee_steps`` on (if given).
+            ``dirs`` (n, 2). k: the step, one for all or (A,) one per row. Returns (A, 1 + n, 2):
+            the brake is the input that stops within this step if it can, else full braking
+            per axis; a flee candidate applies ``u_max * dir`` until its speed reaches
+            ``escape_speed`` (then 0), and brakes from step ``flee_steps`` on (if given).
     """
     brake = np.clip(-v / dt, -u_max, u_max)
-    if flee_steps is not None and k >= flee_steps:
+    braking = None if flee_steps is None else np.asarray(k) >= flee_steps  # () or (A,)
+    if braking is not None and braking.all():
         return brake
-    speed = np.linalg.norm(v, axis=-1, keepdims=True)
     flee = u_max * np.broadcast_to(dirs[None], (v.shape[0], len(dirs), 2))
-    flee = np.where(speed[:, 1:] >= escape_speed, 0.0, flee)
-    return np.concatenate([brake[:, :1], flee], axis=1)
+    if np.isfinite(escape_speed):  # (an infinite one never stops a flee: no speeds needed)
+        speed = np.linalg.norm(v[:, 1:], axis=-1, keepdims=True)
+        flee = np.where(speed >= escape_speed, 0.0, flee)
+    out = np.concatenate([brake[:, :1], flee], axis=1)
+    if braking is None or not braking.any():
+        return out
+    return np.where(braking[:, None, None], brake, out)  # some rows (k per row) brake already
 
 
 def predicted_clearance(
