@@ -199,6 +199,7 @@ def test_batched_benchmark_json(batched_result):
         ("ParallelEnv", 1),
         ("BatchedEnv", 1),
         ("BatchedEnv", 4),
+        ("its 24 Gaussian draws per agent-step alone", 4),  # 4 neighbour slots + process + own
         (f"VMAS {vmas} simple_spread", 2),
         (f"VMAS {vmas} navigation", 2),
     ]

@@ -412,6 +412,28 @@ def _time_batched(n_worlds: int, n_agents: int, seconds: float, seed: int) -> tu
     return done, clock() - start
 
 
+def _time_noise_draws(n_worlds: int, n_agents: int, seconds: float, seed: int) -> tuple[int, float, int]:
+    """(agent-steps, seconds, draws per agent-step) of the batched env's Gaussian draws alone.
+
+    The same shapes from the same kind of generator as :meth:`BatchedEnv.step` (process noise,
+    neighbour measurements, own measurements) and nothing else: a ceiling on the env's rate
+    that no change keeping its random stream can pass.
+    """
+    import vo_env
+
+    batch = vo_env.batched_env("circle", n_worlds, n_agents=n_agents)
+    batch.reset(seed=seed)
+    rng, k, n = batch.np_random, batch.max_neighbors, batch.max_agents
+    shapes = [(n_worlds, n, 4), (n_worlds, n, k, 4), (n_worlds, n, 4)]
+    clock = time.perf_counter
+    start, loops = clock(), 0
+    while clock() - start < seconds:
+        for shape in shapes:
+            rng.standard_normal(shape)
+        loops += 1
+    return loops * n_worlds * n, clock() - start, 4 * (k + 2)
+
+
 def _time_vmas(scenario: str, n_worlds: int, n_agents: int, seconds: float, seed: int) -> tuple[int, float]:
     """(agent-steps done, seconds) of VMAS's ``scenario`` on the CPU, B worlds of ``n_agents``,
     zero actions, one torch thread (the NumPy env's rows run with one BLAS thread); VMAS resets
@@ -529,6 +551,12 @@ def batched_benchmark(args: argparse.Namespace) -> BenchResult:
             done, seconds = _time_batched(b, n, args.seconds, args.seed)
         rows.append({"env": "BatchedEnv", "worlds": b, "agent_steps_per_s": done / seconds})
         print(f"  batched B={b:<5d} {done / seconds:12,.0f} agent-steps/s", file=sys.stderr, flush=True)
+    floor_worlds = max(args.worlds)
+    with one_blas_thread():
+        done, seconds, draws = _time_noise_draws(floor_worlds, n, args.seconds, args.seed)
+    rows.append({"env": f"its {draws} Gaussian draws per agent-step alone", "worlds": floor_worlds,
+                 "agent_steps_per_s": done / seconds})  # fmt: skip
+    print(f"  draws alone B={floor_worlds:<5d} {done / seconds:12,.0f}", file=sys.stderr, flush=True)
     vmas = vmas_version()
     if vmas is not None:
         for scenario in VMAS_SCENARIOS:
@@ -552,6 +580,7 @@ def batched_benchmark(args: argparse.Namespace) -> BenchResult:
         ratio = best / max(theirs)
         targets.append(make_target("batched env vs VMAS", f">= {VMAS_TARGET_RATIO:g}x VMAS's best on the CPU",
                                    f"{ratio:.1f}x", ratio >= VMAS_TARGET_RATIO))  # fmt: skip
+
     training = []
     if args.train_timesteps:
         for kind in ("parallel", "batched"):
@@ -588,12 +617,25 @@ def batched_benchmark(args: argparse.Namespace) -> BenchResult:
         f"thread, {args.train_worlds} worlds (ParallelEnvs behind MultiAgentVecEnv, or one BatchedEnv "
         "behind BatchedVecEnv), terminate_on_goal=False and on_collision='terminate' (train.py "
         "--hold-goal). 'Real' agent-steps exclude padding slots.",
+        _ceiling_note(rows),
         *[target_note(t) for t in targets],
     ]
     config = {key: getattr(args, key) for key in ("n_agents", "worlds", "seconds", "vmas_worlds",
                                                   "train_timesteps", "train_worlds", "seed")}  # fmt: skip
     data = {"config": config, "rows": rows, "training": training, "targets": targets}
     return BenchResult(data, "\n".join(lines), notes)
+
+
+def _ceiling_note(rows: list[dict[str, Any]]) -> str:
+    """The sentence on the draws-alone row: the most any env drawing the same stream could do."""
+    floor = next(r for r in rows if r["env"].endswith("draws per agent-step alone"))
+    theirs = [r["agent_steps_per_s"] for r in rows if r["env"].startswith("VMAS")]
+    versus = f", {floor['agent_steps_per_s'] / max(theirs):.1f}x VMAS's best" if theirs else ""
+    return (
+        f"The row '{floor['env']}' times only the batched env's standard-normal draws (process noise, "
+        f"neighbour and own measurements, the env's generator, B = {floor['worlds']}): no env that keeps "
+        f"this random stream can step faster ({floor['agent_steps_per_s']:,.0f} agent-steps/s{versus})."
+    )
 
 
 def _fmt_rate(x: float | None) -> str:
