@@ -11,7 +11,13 @@ agent ``j`` the host takes the path ``j`` committed to: the backup it chose this
 decided before the host, else the remainder of the backup it stored on the last call (what it
 executes if it finds nothing better, so the pair's two checks use the same two paths); an agent
 with neither is taken at constant velocity for one step and then braking, with the margin of
-:func:`~baselines.vo.backup.input_spread` for the input of that step.
+:func:`~baselines.vo.backup.input_spread` for the input of that step. That model is used with
+``certify_agents=True``. By default (``certify_agents=False``) the agents of the call are left
+out of the certificate altogether: full responsibility toward neighbours that do not avoid,
+reciprocity through the filter's rows toward those that run this shield; ``certified`` then
+means certified toward the others, and the rows rank next (a certified action that meets
+them, else the one that violates them least; an uncertified step takes the least risk among
+the candidates that meet them, if any does).
 
 Order of choice per agent:
 
@@ -58,7 +64,7 @@ from baselines.vo.backup import (
     step_risk,
 )
 from baselines.vo.settings import VOSettings
-from vo_env.validation import integer, number, positive
+from vo_env.validation import flag, integer, number, positive
 
 __all__ = ["GRID", "CertifiedShield"]
 
@@ -79,6 +85,11 @@ class CertifiedShield(VOShield):
         n_directions: swerve directions (0..64; 0 leaves braking as the only backup).
         grid: lattice points per axis (2..41) searched when the proposal and the filter's
             correction are not certified.
+        certify_agents: certify toward the agents filtered in the same call too (True), or only
+            toward neighbours that do not avoid (False, the default: movers, static discs,
+            finished agents; toward agents that run this shield the filter's reciprocal VO rows
+            are the constraint, each side taking its share, and among certified actions the one
+            that violates them least is taken).
     """
 
     name = "vo-shield-certified"
@@ -92,6 +103,7 @@ class CertifiedShield(VOShield):
         flee_time: float = FLEE_TIME,
         n_directions: int = N_BACKUP_DIRECTIONS,
         grid: int = GRID,
+        certify_agents: bool = False,
         **options: Any,
     ) -> None:
         super().__init__(settings, **options)
@@ -105,10 +117,12 @@ class CertifiedShield(VOShield):
                              f"({self.backup_time} s)")  # fmt: skip
         self.n_directions = integer("n_directions", n_directions, minimum=0, maximum=64)
         self.grid = integer("grid", grid, minimum=2, maximum=41)
+        self.certify_agents = flag("certify_agents", certify_agents)
 
     def settings(self) -> dict[str, Any]:
         certify_settings = {"backup_time": self.backup_time, "flee_time": self.flee_time,
-                            "n_directions": self.n_directions, "grid": self.grid}  # fmt: skip
+                            "n_directions": self.n_directions, "grid": self.grid,
+                            "certify_agents": self.certify_agents}  # fmt: skip
         return {**super().settings(), "certify": certify_settings}
 
     def reset(self, env, seed: int | None = None) -> None:
@@ -134,32 +148,49 @@ class CertifiedShield(VOShield):
         # the certificate's model: agents filtered in this call run this shield; the filter's own
         # ``active`` also drops neighbours it softened last step
         nb = replace(nb, active=nb.valid & np.isin(nb.ids, hosts))
+        # the hosts that have anything to be certified against; the others' braking is a backup
+        # of everything they must meet (nothing, or only agents of the call left to the filter)
+        need = np.ones(A, dtype=bool) if self.certify_agents else (nb.valid & ~nb.active).any(axis=1)
+        rows = np.flatnonzero(need)
+        for row in np.flatnonzero(~need):
+            self._backups[int(hosts[row])] = (0, 0)
+        certified, executing, risk = ~need, np.zeros(A, dtype=bool), np.zeros(A)
+        if len(rows):
+            sub = nb if len(rows) == A else nb.take(rows)
+            decided = (certified, executing, risk)
+            self._certify_rows(rows, hosts, x0, radius, sub, u_c, out, status, slack, *decided)
+        self._risk_spent[hosts] += risk
+        return [{"certified": bool(certified[row]), "backup": bool(executing[row]), "risk": float(risk[row]),
+                 "risk_spent": float(self._risk_spent[hosts[row]])} for row in range(A)]  # fmt: skip
+
+    def _certify_rows(self, rows, hosts, x0, radius, nb, u_c, out, status, slack, certified, executing, risk):
+        """Decide the hosts ``rows`` in order (``nb``: their neighbour sets, one per row), writing
+        ``out``, ``status``, ``slack``, ``certified``, ``executing`` and ``risk`` in place."""
+        xs = x0[rows]
         paths = neighbor_paths(nb, self._steps, self.dt, self.u_max)
-        sigma = relative_sigma(x0, nb, self.noise, self.dt, self._steps, self.u_max, self._noise_tables)
+        sigma = relative_sigma(xs, nb, self.noise, self.dt, self._steps, self.u_max, self._noise_tables)
         spread = input_spread(nb, self._steps, self.dt, self.u_max)
         # every agent's committed path: the backup it stored last step, executed from its state now
         committed: dict[int, np.ndarray] = {}
-        holders = [row for row in range(A) if int(hosts[row]) in self._backups]
+        holders = [row for row in rows if int(hosts[row]) in self._backups]
         if holders:
             b, start = np.array([self._backups[int(hosts[row])] for row in holders]).T
             followed = follow_backups(x0[holders], b, start, self._steps, self.dt, self.u_max,
                                       self.n_directions, self._flee_steps)  # fmt: skip
             committed = {int(hosts[row]): followed[i] for i, row in enumerate(holders)}
-        kept = out.copy()  # what the filter applies (``u_c`` itself where the proposal passed)
-        plans = self._plans(x0, kept[:, None])
+        kept = out[rows].copy()  # what the filter applies (``u_c`` itself where the proposal passed)
+        plans = self._plans(xs, kept[:, None])
         g, h = self.last_rows["g"], self.last_rows["h"]
-        certified = np.zeros(A, dtype=bool)
-        executing = np.zeros(A, dtype=bool)
-        for row in range(A):  # in order: each agent is certified against the choices made before it
-            for k in np.flatnonzero(nb.active[row]):
-                j = int(nb.ids[row, k])
+        for i, row in enumerate(rows):  # in order: each agent is certified against the choices made before it
+            for k in np.flatnonzero(nb.active[i]):
+                j = int(nb.ids[i, k])
                 if j in committed:  # decided this call, or holding a backup it will execute if it must
-                    paths[row, k], spread[row, k] = committed[j], 0.0
+                    paths[i, k], spread[i, k] = committed[j], 0.0
             host = int(hosts[row])
-            one = np.array([row])
+            one = np.array([i])
             model = (paths[one], sigma[one], spread[one])
             u, status[row], certified[row], executing[row], backup, path = self._choose(
-                row, host, x0, radius, nb.take(one), model, u_c, kept[row], status[row], plans[one]
+                row, host, x0, radius, nb.take(one), model, u_c, kept[i], status[row], plans[one]
             )
             out[row] = u
             slack[row] = max(0.0, float(np.max(h[row] - g[row] @ u, initial=0.0)))
@@ -172,11 +203,10 @@ class CertifiedShield(VOShield):
             else:  # uncertified: no promise to keep; neighbours deciding later model it as braking
                 self._backups.pop(host, None)
                 committed.pop(host, None)
-        x1 = x0 @ self._A.T + out @ self._B.T
-        risk = step_risk(x1, radius, nb, paths, sigma)
-        self._risk_spent[hosts] += risk
-        return [{"certified": bool(certified[row]), "backup": bool(executing[row]), "risk": float(risk[row]),
-                 "risk_spent": float(self._risk_spent[hosts[row]])} for row in range(A)]  # fmt: skip
+        x1 = xs @ self._A.T + out[rows] @ self._B.T
+        if not self.certify_agents:  # the risk of what is certified: toward neighbours that do not avoid
+            nb = replace(nb, valid=nb.valid & ~nb.active)
+        risk[rows] = step_risk(x1, radius[rows], nb, paths, sigma)
 
     def _choose(self, row, host, x0, radius, nb, model, u_c, kept, status, plans):
         """``(u, status, certified, executing, backup, path)`` of one agent (module docstring, steps 1-4).
@@ -184,7 +214,8 @@ class CertifiedShield(VOShield):
         ``kept`` (2,) is the filter's action and ``plans`` (1, 1, B, S+1, 2) its backups; ``path``
         (S+1, 2) is the chosen backup's (None unless a new one is certified).
         """
-        sel = np.flatnonzero(nb.valid[0])  # only the slots in use (most of K are empty)
+        # only the slots in use (most of K are empty) and, without certify_agents, not avoiding
+        sel = np.flatnonzero(nb.valid[0] if self.certify_agents else nb.valid[0] & ~nb.active[0])
         if not len(sel):  # nothing to meet: braking is a backup of everything
             return kept, status, True, False, 0, plans[0, 0, 0]
         nb = nb.slots(sel)
@@ -201,11 +232,16 @@ class CertifiedShield(VOShield):
         searched = self._plans(x0r, cand[None])
         check = check_paths(searched, x0r, radius_r, nb, *model, q, margin)
         ok = check.certified[0]
+        g, h = self.last_rows["g"][row], self.last_rows["h"][row]
+        violation = np.max(h[None] - cand @ g.T, axis=1, initial=0.0)
         if ok.any():
-            g, h = self.last_rows["g"][row], self.last_rows["h"][row]
-            violation = np.max(h[None] - cand @ g.T, axis=1, initial=0.0)
             keeps_rows = ok & (violation <= SAFE_TOL)
-            pool = np.flatnonzero(keeps_rows if keeps_rows.any() else ok)
+            if keeps_rows.any():
+                pool = np.flatnonzero(keeps_rows)
+            elif self.certify_agents:
+                pool = np.flatnonzero(ok)
+            else:  # the rows are all that protects toward agents of the call: violate them least
+                pool = np.flatnonzero(ok & (violation <= violation[ok].min() + SAFE_TOL))
             c = int(pool[np.argmin(np.linalg.norm(cand[pool] - u_c[row], axis=1))])
             b = int(check.backup[0, c])
             return cand[c], "certified" if keeps_rows.any() else "softened", True, False, b, searched[0, c, b]
@@ -220,6 +256,12 @@ class CertifiedShield(VOShield):
                 )
                 return u, "backup", True, True, b, None
         # outside the guarantee (no backup yet, or its assumptions broke): the least-risk candidate
+        # (without certify_agents the risk counts only the others: among those keeping the rows)
         risk = np.concatenate([first.risk[0], check.risk[0]])
-        u = np.concatenate([kept[None], cand])[int(np.argmin(risk))]
+        options = np.concatenate([kept[None], cand])
+        if not self.certify_agents:
+            off_rows = np.concatenate([[np.max(h - g @ kept, initial=0.0)], violation]) > SAFE_TOL
+            if not off_rows.all():
+                risk = np.where(off_rows, np.inf, risk)
+        u = options[int(np.argmin(risk))]
         return u, "uncertified", False, False, -1, None

@@ -145,6 +145,7 @@ def test_shield_benchmark_json(shield_result):
         "one-step, no barrier",
         "predictive",
         "certified",
+        "certified toward every neighbour",
     ]
     for row in shield_result["rows"]:
         assert row["shield"]["calls"] == 20

@@ -9,7 +9,7 @@ import baselines.certified as certified_module
 import vo_env
 from baselines.certified import CertifiedShield
 from baselines.lab.registry import make_policy, policy_names
-from baselines.shield import ShieldedPolicy
+from baselines.shield import ShieldedPolicy, VOShield
 from baselines.vo.backup import (
     MIN_SIGMA,
     backup_input,
@@ -197,7 +197,7 @@ def run(policy_name, scenario="paper4", seed=0, steps=120, **options):
 
 @pytest.fixture(scope="module")
 def paper4_run():
-    return run("goal+certified", steps=140)
+    return run("goal+certified", steps=140, certify_agents=True)  # every mechanism: agents certified too
 
 
 def test_every_applied_action_is_certified_or_says_it_is_not(paper4_run):
@@ -226,7 +226,7 @@ def test_a_stored_backup_runs_only_while_it_is_certified(monkeypatch, continuati
         return result._replace(certified=ok)
 
     monkeypatch.setattr(certified_module, "check_paths", forced)
-    shield = CertifiedShield()
+    shield = CertifiedShield(certify_agents=True)
     shield.reset(fake_env(2, NoiseSpec.noiseless()))
     infos = scene_infos([[0.0, 0.0, 1.0, 0.5], [1.0, 0.0, -1.0, 0.0]])
     shield._backups[0] = (3, 2)  # swerving +y, at its step 2
@@ -242,6 +242,100 @@ def test_a_stored_backup_runs_only_while_it_is_certified(monkeypatch, continuati
     else:
         assert info["status"] == "uncertified" and not info["backup"] and not info["certified"]
         assert info["fallback"] and 0 not in shield._backups
+
+
+def test_without_certify_agents_only_neighbours_that_do_not_avoid_are_certified_against():
+    """Two agents of the call closing head-on too fast for any backup: with ``certify_agents``
+    no backup certifies (``uncertified``); without it, agents of the call are
+    left to the filter's reciprocal rows, so the actions are the one-step filter's, certified."""
+    infos = scene_infos([[0.0, 0.0, 2.0, 0.0], [0.5, 0.0, -2.0, 0.0]])
+    proposals = {"agent_0": np.array([5.0, 0.0]), "agent_1": np.array([-5.0, 0.0])}
+    results = {}
+    for name, shield in (("filter", VOShield()), ("all", CertifiedShield(certify_agents=True)),
+                         ("passive", CertifiedShield(certify_agents=False))):  # fmt: skip
+        shield.reset(fake_env(2, NoiseSpec.noiseless()))
+        results[name] = (shield.filter(dict(proposals), infos), shield.last_info)
+    for a in proposals:
+        assert np.array_equal(results["passive"][0][a], results["filter"][0][a])
+        assert results["passive"][1][a]["certified"]
+    assert not any(results["all"][1][a]["certified"] for a in proposals)
+
+
+def test_without_certify_agents_a_static_disc_is_still_certified_against():
+    """A host at 2 m/s 0.3 m short of a static disc: nothing stops it in time, with or without
+    ``certify_agents`` (the disc is not an agent of the call)."""
+    for certify_agents in (True, False):
+        shield = CertifiedShield(certify_agents=certify_agents)
+        env = fake_env(1, NoiseSpec.noiseless())
+        env.scenario.n_obstacles = 1
+        shield.reset(env)
+        infos = scene_infos([[0.0, 0.0, 2.0, 0.0]])
+        infos["agent_0"]["neighbors"] = {"ids": np.array([1]), "states": np.array([[0.5, 0.0, 0.0, 0.0]]),
+                                         "radii": np.array([0.1]), "is_agent": np.array([False]),
+                                         "active": np.array([False])}  # fmt: skip
+        shield.filter({"agent_0": np.array([5.0, 0.0])}, infos)
+        assert not shield.last_info["agent_0"]["certified"], certify_agents
+
+
+@pytest.mark.parametrize("certify_agents", [True, False])
+def test_without_certify_agents_a_softened_choice_violates_the_rows_least(monkeypatch, certify_agents):
+    """The filter's action is not certified, every searched candidate is, and none meets the row
+    (forced: ``u_x >= 100``): toward agents left to the rows, the choice is the least violation
+    (``u_x = a_max``); certifying toward everyone, the candidate nearest the proposal."""
+    real_check, real_certify = certified_module.check_paths, CertifiedShield._certify
+
+    def forced(plans, *args):  # the filter's action (C = 1) fails, the searched candidates pass
+        result = real_check(plans, *args)
+        return result._replace(certified=np.full_like(result.certified, plans.shape[1] > 1))
+
+    def impossible_row(self, *args):
+        self.last_rows = {"g": np.array([[[1.0, 0.0]]]), "h": np.array([[100.0]])}
+        return real_certify(self, *args)
+
+    monkeypatch.setattr(certified_module, "check_paths", forced)
+    monkeypatch.setattr(CertifiedShield, "_certify", impossible_row)
+    shield = CertifiedShield(certify_agents=certify_agents)
+    env = fake_env(1, NoiseSpec.noiseless())
+    env.scenario.n_obstacles = 1
+    shield.reset(env)
+    infos = scene_infos([[0.0, 0.0, 0.0, 0.0]])
+    infos["agent_0"]["neighbors"] = {"ids": np.array([1]), "states": np.array([[1.5, 0.0, 0.0, 0.0]]),
+                                     "radii": np.array([0.1]), "is_agent": np.array([False]),
+                                     "active": np.array([False])}  # fmt: skip
+    u = shield.filter({"agent_0": np.array([-A_MAX, 0.0])}, infos)["agent_0"]
+    assert shield.last_info["agent_0"]["status"] == "softened" and shield.last_info["agent_0"]["certified"]
+    assert u[0] == pytest.approx(-A_MAX if certify_agents else A_MAX)
+
+
+@pytest.mark.parametrize("certify_agents", [True, False])
+def test_without_certify_agents_an_uncertified_step_keeps_the_rows_if_it_can(monkeypatch, certify_agents):
+    """Nothing certifies and no backup is stored; the least-risk candidate (forced: braking)
+    breaks the row ``u_x >= 1``: toward agents left to the rows, the least risk among the
+    candidates that keep it (the first blend, ``u_x = 1.5``); certifying toward everyone, braking."""
+    real_check, real_certify = certified_module.check_paths, CertifiedShield._certify
+
+    def forced(plans, *args):  # nothing certified; risk 10 for the filter's action, c for candidate c
+        result = real_check(plans, *args)
+        risk = np.full((1, 1), 10.0) if plans.shape[1] == 1 else np.arange(plans.shape[1], dtype=float)[None]
+        return result._replace(certified=np.zeros_like(result.certified), risk=risk)
+
+    def row(self, *args):
+        self.last_rows = {"g": np.array([[[1.0, 0.0]]]), "h": np.array([[1.0]])}
+        return real_certify(self, *args)
+
+    monkeypatch.setattr(certified_module, "check_paths", forced)
+    monkeypatch.setattr(CertifiedShield, "_certify", row)
+    shield = CertifiedShield(certify_agents=certify_agents)
+    env = fake_env(1, NoiseSpec.noiseless())
+    env.scenario.n_obstacles = 1
+    shield.reset(env)
+    infos = scene_infos([[0.0, 0.0, 0.0, 0.0]])
+    infos["agent_0"]["neighbors"] = {"ids": np.array([1]), "states": np.array([[-1.5, 0.0, 0.0, 0.0]]),
+                                     "radii": np.array([0.1]), "is_agent": np.array([False]),
+                                     "active": np.array([False])}  # fmt: skip
+    u = shield.filter({"agent_0": np.array([2.0, 0.0])}, infos)["agent_0"]
+    assert shield.last_info["agent_0"]["status"] == "uncertified"
+    assert np.allclose(u, [0.0, 0.0] if certify_agents else [1.5, 0.0])
 
 
 def test_risk_telemetry_accumulates(paper4_run):
@@ -270,7 +364,7 @@ def test_registry_names_settings_and_errors():
     assert isinstance(policy, ShieldedPolicy) and isinstance(policy.shield, CertifiedShield)
     assert policy.name == "charge+certified"
     assert policy.settings()["shield"]["certify"] == {"backup_time": 2.0, "flee_time": 0.4, "n_directions": 8,
-                                                      "grid": 5}  # fmt: skip
+                                                      "grid": 5, "certify_agents": False}  # fmt: skip
     with pytest.raises(ValueError, match="horizon must be 1"):
         CertifiedShield(horizon=10)
     with pytest.raises(ValueError, match="grid"):
@@ -279,3 +373,5 @@ def test_registry_names_settings_and_errors():
         CertifiedShield(flee_time=3.0)
     with pytest.raises(ValueError, match="n_directions"):
         CertifiedShield(n_directions=2.5)
+    with pytest.raises(ValueError, match="certify_agents"):
+        CertifiedShield(certify_agents="no")

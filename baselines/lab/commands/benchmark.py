@@ -1125,9 +1125,12 @@ def shield_benchmark(args: argparse.Namespace) -> BenchResult:
         env_options["max_steps"] = args.steps
     # name -> (horizon, shield class, options): the default one-step filter, the same without
     # its braking barrier (what the barrier costs), the predictive filter and the certified one
+    # (by default toward neighbours that do not avoid; and toward every neighbour)
     settings = {"one-step": (1, VOShield, {}), "one-step, no barrier": (1, VOShield, {"barrier": False}),
                 "predictive": (args.predictive_horizon, VOShield, {}),
-                "certified": (1, CertifiedShield, {})}  # fmt: skip
+                "certified": (1, CertifiedShield, {}),
+                "certified toward every neighbour": (1, CertifiedShield,
+                                                     {"certify_agents": True})}  # fmt: skip
     variants = {name: horizon for name, (horizon, _, _) in settings.items()}
     envs = {name: vo_env.parallel_env(args.scenario, **env_options) for name in variants}
     policies = {name: ShieldTiming(GoalTracking(), kind(horizon=h, **opts))
