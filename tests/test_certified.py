@@ -261,18 +261,34 @@ def test_without_certify_agents_only_neighbours_that_do_not_avoid_are_certified_
     assert not any(results["all"][1][a]["certified"] for a in proposals)
 
 
+def beside_a_disc(certify_agents, host, disc_x, monkeypatch=None, row=None):
+    """A certified shield reset for one agent at ``host`` (4,) and the env-like infos of a
+    static disc (r = 0.1 m) at ``(disc_x, 0)``; with ``row`` = (g (2,), h), that one VO row
+    replaces the filter's rows when the shield certifies (the choices are then known by hand)."""
+    if row is not None:
+        real_certify = CertifiedShield._certify
+
+        def with_row(self, *args):
+            self.last_rows = {"g": np.array([[row[0]]], dtype=float), "h": np.array([[row[1]]], dtype=float)}
+            return real_certify(self, *args)
+
+        monkeypatch.setattr(CertifiedShield, "_certify", with_row)
+    shield = CertifiedShield(certify_agents=certify_agents)
+    env = fake_env(1, NoiseSpec.noiseless())
+    env.scenario.n_obstacles = 1
+    shield.reset(env)
+    infos = scene_infos([host])
+    infos["agent_0"]["neighbors"] = {"ids": np.array([1]), "states": np.array([[disc_x, 0.0, 0.0, 0.0]]),
+                                     "radii": np.array([0.1]), "is_agent": np.array([False]),
+                                     "active": np.array([False])}  # fmt: skip
+    return shield, infos
+
+
 def test_without_certify_agents_a_static_disc_is_still_certified_against():
     """A host at 2 m/s 0.3 m short of a static disc: nothing stops it in time, with or without
     ``certify_agents`` (the disc is not an agent of the call)."""
     for certify_agents in (True, False):
-        shield = CertifiedShield(certify_agents=certify_agents)
-        env = fake_env(1, NoiseSpec.noiseless())
-        env.scenario.n_obstacles = 1
-        shield.reset(env)
-        infos = scene_infos([[0.0, 0.0, 2.0, 0.0]])
-        infos["agent_0"]["neighbors"] = {"ids": np.array([1]), "states": np.array([[0.5, 0.0, 0.0, 0.0]]),
-                                         "radii": np.array([0.1]), "is_agent": np.array([False]),
-                                         "active": np.array([False])}  # fmt: skip
+        shield, infos = beside_a_disc(certify_agents, [0.0, 0.0, 2.0, 0.0], 0.5)
         shield.filter({"agent_0": np.array([5.0, 0.0])}, infos)
         assert not shield.last_info["agent_0"]["certified"], certify_agents
 
@@ -282,26 +298,14 @@ def test_without_certify_agents_a_softened_choice_violates_the_rows_least(monkey
     """The filter's action is not certified, every searched candidate is, and none meets the row
     (forced: ``u_x >= 100``): toward agents left to the rows, the choice is the least violation
     (``u_x = a_max``); certifying toward everyone, the candidate nearest the proposal."""
-    real_check, real_certify = certified_module.check_paths, CertifiedShield._certify
+    real_check = certified_module.check_paths
 
     def forced(plans, *args):  # the filter's action (C = 1) fails, the searched candidates pass
         result = real_check(plans, *args)
         return result._replace(certified=np.full_like(result.certified, plans.shape[1] > 1))
 
-    def impossible_row(self, *args):
-        self.last_rows = {"g": np.array([[[1.0, 0.0]]]), "h": np.array([[100.0]])}
-        return real_certify(self, *args)
-
     monkeypatch.setattr(certified_module, "check_paths", forced)
-    monkeypatch.setattr(CertifiedShield, "_certify", impossible_row)
-    shield = CertifiedShield(certify_agents=certify_agents)
-    env = fake_env(1, NoiseSpec.noiseless())
-    env.scenario.n_obstacles = 1
-    shield.reset(env)
-    infos = scene_infos([[0.0, 0.0, 0.0, 0.0]])
-    infos["agent_0"]["neighbors"] = {"ids": np.array([1]), "states": np.array([[1.5, 0.0, 0.0, 0.0]]),
-                                     "radii": np.array([0.1]), "is_agent": np.array([False]),
-                                     "active": np.array([False])}  # fmt: skip
+    shield, infos = beside_a_disc(certify_agents, [0.0] * 4, 1.5, monkeypatch, row=([1.0, 0.0], 100.0))
     u = shield.filter({"agent_0": np.array([-A_MAX, 0.0])}, infos)["agent_0"]
     assert shield.last_info["agent_0"]["status"] == "softened" and shield.last_info["agent_0"]["certified"]
     assert u[0] == pytest.approx(-A_MAX if certify_agents else A_MAX)
@@ -312,27 +316,15 @@ def test_without_certify_agents_an_uncertified_step_keeps_the_rows_if_it_can(mon
     """Nothing certifies and no backup is stored; the least-risk candidate (forced: braking)
     breaks the row ``u_x >= 1``: toward agents left to the rows, the least risk among the
     candidates that keep it (the first blend, ``u_x = 1.5``); certifying toward everyone, braking."""
-    real_check, real_certify = certified_module.check_paths, CertifiedShield._certify
+    real_check = certified_module.check_paths
 
     def forced(plans, *args):  # nothing certified; risk 10 for the filter's action, c for candidate c
         result = real_check(plans, *args)
         risk = np.full((1, 1), 10.0) if plans.shape[1] == 1 else np.arange(plans.shape[1], dtype=float)[None]
         return result._replace(certified=np.zeros_like(result.certified), risk=risk)
 
-    def row(self, *args):
-        self.last_rows = {"g": np.array([[[1.0, 0.0]]]), "h": np.array([[1.0]])}
-        return real_certify(self, *args)
-
     monkeypatch.setattr(certified_module, "check_paths", forced)
-    monkeypatch.setattr(CertifiedShield, "_certify", row)
-    shield = CertifiedShield(certify_agents=certify_agents)
-    env = fake_env(1, NoiseSpec.noiseless())
-    env.scenario.n_obstacles = 1
-    shield.reset(env)
-    infos = scene_infos([[0.0, 0.0, 0.0, 0.0]])
-    infos["agent_0"]["neighbors"] = {"ids": np.array([1]), "states": np.array([[-1.5, 0.0, 0.0, 0.0]]),
-                                     "radii": np.array([0.1]), "is_agent": np.array([False]),
-                                     "active": np.array([False])}  # fmt: skip
+    shield, infos = beside_a_disc(certify_agents, [0.0] * 4, -1.5, monkeypatch, row=([1.0, 0.0], 1.0))
     u = shield.filter({"agent_0": np.array([2.0, 0.0])}, infos)["agent_0"]
     assert shield.last_info["agent_0"]["status"] == "uncertified"
     assert np.allclose(u, [0.0, 0.0] if certify_agents else [1.5, 0.0])
