@@ -147,10 +147,13 @@ class CertifiedShield(VOShield):
         A = len(hosts)
         # the certificate's model: agents filtered in this call run this shield; the filter's own
         # ``active`` also drops neighbours it softened last step
-        nb = replace(nb, active=nb.valid & np.isin(nb.ids, hosts))
-        # the hosts that have anything to be certified against; the others' braking is a backup
-        # of everything they must meet (nothing, or only agents of the call left to the filter)
-        need = np.ones(A, dtype=bool) if self.certify_agents else (nb.valid & ~nb.active).any(axis=1)
+        active = nb.valid & np.isin(nb.ids, hosts)
+        if self.certify_agents:
+            nb, need = replace(nb, active=active), np.ones(A, dtype=bool)
+        else:  # the agents of the call are left to the filter's rows: the certificate sees the others
+            nb = replace(nb, valid=nb.valid & ~active, active=np.zeros_like(active))
+            # the hosts with anything to be certified against; the others' braking meets nothing
+            need = nb.valid.any(axis=1)
         rows = np.flatnonzero(need)
         for row in np.flatnonzero(~need):
             self._backups[int(hosts[row])] = (0, 0)
@@ -172,7 +175,8 @@ class CertifiedShield(VOShield):
         spread = input_spread(nb, self._steps, self.dt, self.u_max)
         # every agent's committed path: the backup it stored last step, executed from its state now
         committed: dict[int, np.ndarray] = {}
-        holders = [row for row in rows if int(hosts[row]) in self._backups]
+        # (only agents of the call are modelled by them: without any in the certificate, none needed)
+        holders = [row for row in rows if int(hosts[row]) in self._backups] if nb.active.any() else []
         if holders:
             b, start = np.array([self._backups[int(hosts[row])] for row in holders]).T
             followed = follow_backups(x0[holders], b, start, self._steps, self.dt, self.u_max,
@@ -204,9 +208,7 @@ class CertifiedShield(VOShield):
                 self._backups.pop(host, None)
                 committed.pop(host, None)
         x1 = xs @ self._A.T + out[rows] @ self._B.T
-        if not self.certify_agents:  # the risk of what is certified: toward neighbours that do not avoid
-            nb = replace(nb, valid=nb.valid & ~nb.active)
-        risk[rows] = step_risk(x1, radius[rows], nb, paths, sigma)
+        risk[rows] = step_risk(x1, radius[rows], nb, paths, sigma)  # toward the neighbours certified against
 
     def _choose(self, row, host, x0, radius, nb, model, u_c, kept, status, plans):
         """``(u, status, certified, executing, backup, path)`` of one agent (module docstring, steps 1-4).
@@ -214,8 +216,7 @@ class CertifiedShield(VOShield):
         ``kept`` (2,) is the filter's action and ``plans`` (1, 1, B, S+1, 2) its backups; ``path``
         (S+1, 2) is the chosen backup's (None unless a new one is certified).
         """
-        # only the slots in use (most of K are empty) and, without certify_agents, not avoiding
-        sel = np.flatnonzero(nb.valid[0] if self.certify_agents else nb.valid[0] & ~nb.active[0])
+        sel = np.flatnonzero(nb.valid[0])  # only the slots in use (most of K are empty)
         if not len(sel):  # nothing to meet: braking is a backup of everything
             return kept, status, True, False, 0, plans[0, 0, 0]
         nb = nb.slots(sel)

@@ -554,8 +554,9 @@ def batched_benchmark(args: argparse.Namespace) -> BenchResult:
     floor_worlds = max(args.worlds)
     with one_blas_thread():
         done, seconds, draws = _time_noise_draws(floor_worlds, n, args.seconds, args.seed)
-    rows.append({"env": f"its {draws} Gaussian draws per agent-step alone", "worlds": floor_worlds,
-                 "agent_steps_per_s": done / seconds})  # fmt: skip
+    floor = {"env": f"its {draws} Gaussian draws per agent-step alone", "worlds": floor_worlds,
+             "agent_steps_per_s": done / seconds}  # fmt: skip
+    rows.append(floor)
     print(f"  draws alone B={floor_worlds:<5d} {done / seconds:12,.0f}", file=sys.stderr, flush=True)
     vmas = vmas_version()
     if vmas is not None:
@@ -580,7 +581,6 @@ def batched_benchmark(args: argparse.Namespace) -> BenchResult:
         ratio = best / max(theirs)
         targets.append(make_target("batched env vs VMAS", f">= {VMAS_TARGET_RATIO:g}x VMAS's best on the CPU",
                                    f"{ratio:.1f}x", ratio >= VMAS_TARGET_RATIO))  # fmt: skip
-
     training = []
     if args.train_timesteps:
         for kind in ("parallel", "batched"):
@@ -617,7 +617,7 @@ def batched_benchmark(args: argparse.Namespace) -> BenchResult:
         f"thread, {args.train_worlds} worlds (ParallelEnvs behind MultiAgentVecEnv, or one BatchedEnv "
         "behind BatchedVecEnv), terminate_on_goal=False and on_collision='terminate' (train.py "
         "--hold-goal). 'Real' agent-steps exclude padding slots.",
-        _ceiling_note(rows),
+        _ceiling_note(floor, rows),
         *[target_note(t) for t in targets],
     ]
     config = {key: getattr(args, key) for key in ("n_agents", "worlds", "seconds", "vmas_worlds",
@@ -626,9 +626,8 @@ def batched_benchmark(args: argparse.Namespace) -> BenchResult:
     return BenchResult(data, "\n".join(lines), notes)
 
 
-def _ceiling_note(rows: list[dict[str, Any]]) -> str:
-    """The sentence on the draws-alone row: the most any env drawing the same stream could do."""
-    floor = next(r for r in rows if r["env"].endswith("draws per agent-step alone"))
+def _ceiling_note(floor: dict[str, Any], rows: list[dict[str, Any]]) -> str:
+    """The sentence on the draws-alone row ``floor``: the most any env drawing the same stream could do."""
     theirs = [r["agent_steps_per_s"] for r in rows if r["env"].startswith("VMAS")]
     versus = f", {floor['agent_steps_per_s'] / max(theirs):.1f}x VMAS's best" if theirs else ""
     return (
