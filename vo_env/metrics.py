@@ -128,8 +128,9 @@ def batched_contacts(
     block = clear[:, :, :n_agents]
     np.copyto(block, block.swapaxes(1, 2).copy(), where=_lower_triangle(n_agents))
     agents_present = present[:, :n_agents]
-    collided = (clear < 0.0).any(axis=-1) & agents_present
-    return collided, np.where(agents_present, np.minimum(clear.min(axis=-1), margin), margin)
+    smallest = clear.min(axis=-1)  # one pass serves both answers (no NaN: absent slots are +inf)
+    collided = (smallest < 0.0) & agents_present
+    return collided, np.where(agents_present, np.minimum(smallest, margin), margin)
 
 
 def pair_contacts(
