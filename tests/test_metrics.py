@@ -26,6 +26,8 @@ def test_collision_events_min_distance_and_time_to_goal():
     assert s["time_to_goal"] == [pytest.approx(0.6), pytest.approx(0.6)]
     assert s["goal_reached"]
     assert s["path_length"][0] == pytest.approx(0.3 + 0.15 + 0.15 + 0.12 + 0.58 + 0.45)
+    # the onsets, stamped with their step (0 = the reset): steps 2 and 4, the pair (0, 1)
+    assert stats.onset_log == [(2, 0, 1, "agent-agent"), (4, 0, 1, "agent-agent")]
 
 
 def test_agent_obstacle_collision_counts_and_obstacle_pairs_do_not():

@@ -241,6 +241,11 @@ def test_stress_command_writes_tables_and_replayable_failures(tmp_path, capsys):
     listing = (out / "failures" / "README.md").read_text()
     assert f"--scenario-file {scene} --seed {seed} --episodes 1 --noise-scale 1" in listing
     assert "it differs" not in listing  # every replay reproduced its episode's collisions
+    assert "(agent-agent), no telemetry" in listing or "(agent-static), no telemetry" in listing
+    # the goal tracker reports no shield status: its onsets are counted under "no telemetry"
+    causes = [line for line in report.splitlines() if line.startswith("| `goal` | 1 | agent-")]
+    counts = [[int(x) for x in line.strip(" |").split(" | ")[-5:]] for line in causes]
+    assert counts and all(c[:4] == [0, 0, 0, 0] and c[4] > 0 for c in counts)
     assert stress_cmd.main(argv) == 0  # a second run resumes: nothing to run, same report
     assert json.loads((out / "summary.json").read_text())["cells"][0]["scenes"] == 3
 

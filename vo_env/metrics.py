@@ -194,6 +194,8 @@ class EpisodeStats:
     colliding_agents: np.ndarray = field(default=None)  # type: ignore[assignment]
     static_obstacles: np.ndarray | None = None  # (m,) bool: obstacles that never move
     collisions_by_kind: dict = field(default_factory=lambda: dict.fromkeys(COLLISION_KINDS, 0))
+    #: every contact onset as (step, agent, other entity slot, kind); step 0 is the reset
+    onset_log: list = field(default_factory=list)
     _in_contact: set = field(default_factory=set)
     _last_pos: np.ndarray | None = None
 
@@ -241,8 +243,11 @@ class EpisodeStats:
         if pairs_now or self._in_contact:
             onsets = pairs_now - self._in_contact
             self.collision_events += len(onsets)
-            for a, b in onsets:
-                self.collisions_by_kind[self._kind(a, b, parked)] += 1
+            step = self.steps + (self._last_pos is not None)  # this update's step (counted below)
+            for a, b in sorted(onsets):
+                kind = self._kind(a, b, parked)
+                self.collisions_by_kind[kind] += 1
+                self.onset_log.append((step, a, b, kind))
             self._in_contact = pairs_now
             self.collision_steps += bool(pairs_now)
             self.colliding_agents |= collided

@@ -7,6 +7,7 @@ replayed alone, and serial and parallel runs give identical per-episode metrics.
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -15,8 +16,13 @@ import numpy as np
 SOFTENED_SLACK = 1e-6
 
 
-def run_episode(env, policy, seed: int, log_markers: bool = False) -> dict[str, Any]:
+def run_episode(
+    env, policy, seed: int, log_markers: bool = False, on_step: Callable[[dict], None] | None = None
+) -> dict[str, Any]:
     """One seeded episode. Returns the env's episode metrics plus policy telemetry.
+
+    ``on_step``, if given, is called after each ``policy.act`` with the policy's telemetry of
+    that step (``policy.last_info``: agent name -> dict; empty if it reports none).
 
     Telemetry: ``solve_ms_median`` / ``solve_ms_p90`` (policy wall time per agent per step,
     ms), ``interventions`` and ``intervention_rate`` (when the policy reports ``intervened``),
@@ -37,6 +43,8 @@ def run_episode(env, policy, seed: int, log_markers: bool = False) -> dict[str, 
         per_agent_ms.append(1e3 * elapsed / max(live, 1))
         agent_steps += live
         tele = policy.last_info
+        if on_step is not None:
+            on_step(tele or {})
         if tele:
             flags = [t.get("intervened") for t in tele.values()]
             if any(f is not None for f in flags):

@@ -14,7 +14,9 @@ against goal rate, one point per policy, cost as marker size, per noise level),
 ``<out>/summary.json`` and, for every
 episode with a collision (up to ``--failures`` per cell), ``<out>/failures/<name>.yaml`` (the
 scene as a scenario file: it replays the episode exactly), ``<name>.png`` (the moment of
-closest approach) and a line in ``<out>/failures/README.md`` with the replay command.
+closest approach) and a line in ``<out>/failures/README.md`` with the replay command and each
+contact onset's cause (what the agents in it reported just before: uncertified, softened,
+backup, rows met; :mod:`baselines.lab.contact_causes`), counted in a table of the report.
 """
 
 from __future__ import annotations
@@ -33,6 +35,7 @@ import numpy as np
 import vo_env
 from agents.sb3_policy import TRUST_FLAG_HELP, trust_all_models
 from baselines.lab import plotting
+from baselines.lab.contact_causes import CAUSES, WINDOW, ContactCauses, Onset, cause_counts
 from baselines.lab.evaluation import EvalSpec, run_episode, wilson_interval
 from baselines.lab.experiments import Cell, CellStore
 from baselines.lab.provenance import cpu_model
@@ -186,13 +189,13 @@ def report_table(summaries: list[tuple[Cell, dict]]) -> list[str]:
         for cell, s in summaries:
             if cell.spec.env_options["noise_scale"] != noise or not s["scenes"]:
                 continue
-            name = cell.spec.policy + (f" {cell.spec.policy_options}" if cell.spec.policy_options else "")
+            name = _policy_label(cell)
             kinds = " / ".join(str(s["collisions_by_kind"][k]) for k in COLLISION_KINDS)
             extra = "-" if s["extra_time_to_goal_s"] is None else f"{s['extra_time_to_goal_s']:.2f}"
             clear = "-" if s["min_clearance"] is None else f"{s['min_clearance']:+.3f}"
             ms = "-" if s["ms_per_agent_step"] is None else f"{s['ms_per_agent_step']:.3f}"
             lines.append(
-                f"| `{name}` | {s['scenes']} | {_rate(s['collision_free'], s['collision_free_ci95'])} "
+                f"| {name} | {s['scenes']} | {_rate(s['collision_free'], s['collision_free_ci95'])} "
                 f"| {_rate(s['agents_collision_free'], s['agents_collision_free_ci95'])} "
                 f"| {_rate(s['goal_rate'], s['goal_ci95'])} "
                 f"| {_rate(s['agents_home'], s['agents_home_ci95'])} | {extra} | {clear} | {kinds} "
@@ -221,13 +224,15 @@ def tradeoff_figures(summaries: list[tuple[Cell, dict]], out: Path) -> list[str]
 
 
 # ------------------------------------------------------------------------------ failures
-def write_failures(cell: Cell, rows: list[dict], out: Path, limit: int) -> list[str]:
-    """Scene file, closest-approach picture and replay command of each failing episode.
+def write_failures(cell: Cell, rows: list[dict], out: Path, limit: int) -> tuple[list[str], list[Onset]]:
+    """Scene file, closest-approach picture, replay command and contact causes of each failing
+    episode: (README lines, the replays' onsets).
 
     Each episode is replayed from the written scene file (which must reproduce the saved row's
-    collisions; a line says so if it does not), so the command given is checked to work.
+    collisions; a line says so if it does not), so the command given is checked to work; the
+    replay's telemetry gives each contact onset its cause (:mod:`baselines.lab.contact_causes`).
     """
-    lines = []
+    lines, onsets = [], []
     env_opts = cell.spec.env_options
     for row in [r for r in rows if not r["success"]][:limit]:
         seed = int(row["seed"])
@@ -239,7 +244,10 @@ def write_failures(cell: Cell, rows: list[dict], out: Path, limit: int) -> list[
         replay_env = vo_env.parallel_env(scenario_file=scene, noise_scale=env_opts["noise_scale"],
                                          noise_truncation=env_opts.get("noise_truncation"),
                                          record=True)  # fmt: skip
-        replay = run_episode(replay_env, cell.spec.make_policy(), seed)
+        causes = ContactCauses(replay_env.agent_name_mapping, replay_env.dt)
+        replay = run_episode(replay_env, cell.spec.make_policy(), seed, on_step=causes.record)
+        found = causes.classify(replay_env.stats.onset_log, replay_env.scenario.n_agents)
+        onsets += found
         plotting.plot_closest_approach(replay_env.episode_log.arrays(), out / f"{stem}.png",
                                        f"{cell.spec.policy} on {env.scenario.name}, seed {seed}")  # fmt: skip
         command = ["vo-env", "evaluate", "--policy", cell.spec.policy, "--scenario-file", str(scene),
@@ -254,10 +262,32 @@ def write_failures(cell: Cell, rows: list[dict], out: Path, limit: int) -> list[
         kinds = ", ".join(f"{k} {v}" for k, v in row["collisions_by_kind"].items() if v)
         same = replay["collisions_by_kind"] == row["collisions_by_kind"]
         note = "" if same else f" (the replay gave {replay['collisions_by_kind']}: it differs)"
+        why = "; ".join(f"step {o.step}: agent {o.agent} - {o.other} ({o.kind}), {o.cause}" for o in found)
         lines.append(f"- `{stem}`: {row['n_agents']} agents, {kinds}, min clearance "
-                     f"{row['min_clearance']:+.3f} m{note}. Replay: `{shlex.join(command)}` "
+                     f"{row['min_clearance']:+.3f} m{note}. Onsets: {why}. Replay: `{shlex.join(command)}` "
                      f"([picture]({stem}.png))")  # fmt: skip
-    return lines
+    return lines, onsets
+
+
+def cause_table(found: list[tuple[Cell, list[Onset]]]) -> list[str]:
+    """Markdown table: the contact onsets of the replayed failing episodes, by kind and cause."""
+    if not any(onsets for _, onsets in found):
+        return []
+    lines = ["Contact onsets of the failing episodes replayed, by cause (what the agents involved "
+             f"reported in the {WINDOW:g} s before; see `baselines/lab/contact_causes.py`):", "",
+             "| policy | noise | kind | " + " | ".join(CAUSES) + " |",
+             "|---|---|---|" + "---:|" * len(CAUSES)]  # fmt: skip
+    for cell, onsets in found:
+        for kind, counts in cause_counts(onsets).items():
+            lines.append(f"| {_policy_label(cell)} | {cell.spec.env_options['noise_scale']:g} | {kind} | "
+                         + " | ".join(str(counts[c]) for c in CAUSES) + " |")  # fmt: skip
+    return [*lines, ""]
+
+
+def _policy_label(cell: Cell) -> str:
+    """The policy and its options, as the tables name it (in backticks)."""
+    options = f" {cell.spec.policy_options}" if cell.spec.policy_options else ""
+    return f"`{cell.spec.policy}{options}`"
 
 
 def _slug(text: str) -> str:
@@ -274,11 +304,14 @@ def main(argv: list[str] | None = None) -> int:
     store.run(cells, workers=args.workers, progress=not args.quiet, desc="stress scenes")
     summaries = [(cell, stress_summary(store.rows(cell))) for cell in cells]
     failure_lines: list[str] = []
+    found: list[tuple[Cell, list[Onset]]] = []
     if args.failures:
         failures = args.out / "failures"
         failures.mkdir(exist_ok=True)
         for cell in cells:
-            failure_lines += write_failures(cell, store.rows(cell), failures, args.failures)
+            lines, onsets = write_failures(cell, store.rows(cell), failures, args.failures)
+            failure_lines += lines
+            found.append((cell, onsets))
         text = "# Failing stress episodes\n\n" + "\n".join(failure_lines) + "\n"
         atomic_write_text(failures / "README.md", text)
     date = datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
@@ -295,6 +328,7 @@ def main(argv: list[str] | None = None) -> int:
         *report_table(summaries),
         *tradeoff_figures(summaries, args.out),
         f"Failing episodes: [failures/README.md](failures/README.md) ({len(failure_lines)} written).", "",
+        *cause_table(found),
     ]  # fmt: skip
     atomic_write_text(args.out / "report.md", "\n".join(lines))
     atomic_write_json(args.out / "summary.json", {
