@@ -531,8 +531,9 @@ def _time_ppo(kind: str, n_agents: int, n_worlds: int, timesteps: int, seed: int
     arg(
         "--train-timesteps",
         type=check.cli_int(0),
-        default=65536,
-        help="PPO agent-steps per run (0: skip PPO)",
+        default=262144,
+        help="PPO agent-steps per run (0: skip PPO); shorter runs see fewer finished agents, so "
+        "more real transitions per slot-step, and scatter more",
     ),
     arg("--train-worlds", type=check.cli_int(1), default=16, help="worlds (or ParallelEnvs) in the PPO runs"),
     arg("--seed", type=check.cli_int(0), default=0),
