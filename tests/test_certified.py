@@ -367,3 +367,22 @@ def test_registry_names_settings_and_errors():
         CertifiedShield(n_directions=2.5)
     with pytest.raises(ValueError, match="certify_agents"):
         CertifiedShield(certify_agents="no")
+
+
+def test_episode_rows_count_backups_and_uncertified_steps():
+    """run_episode counts, from the certified shield's telemetry, the agent-steps executing a
+    backup and those outside the certificate; a shield without a certificate reports neither."""
+    from baselines.lab.episodes import run_episode
+
+    seen = {"backup": 0, "uncertified": 0}
+
+    def count(tele):
+        seen["backup"] += sum(bool(t["backup"]) for t in tele.values())
+        seen["uncertified"] += sum(not t["certified"] for t in tele.values())
+
+    env = vo_env.parallel_env("movers", noise_scale=1.0)
+    row = run_episode(env, make_policy("goal+certified"), seed=2, on_step=count)
+    assert (row["backups"], row["uncertified"]) == (seen["backup"], seen["uncertified"])
+    assert seen["uncertified"] > 0  # this seed has one such step
+    plain = run_episode(vo_env.parallel_env("movers", noise_scale=1.0), make_policy("goal+shield"), seed=2)
+    assert "backups" not in plain and "uncertified" not in plain and "interventions" in plain

@@ -229,6 +229,11 @@ def test_stress_command_writes_tables_and_replayable_failures(tmp_path, capsys):
         assert cell["agents_home"] == pytest.approx(part["agents_at_goal"].sum() / part["n_agents"].sum())
     report = (out / "report.md").read_text()
     assert "| `goal` | 3 |" in report and "| `goal+shield` | 3 |" in report
+    # intervention / backup / uncertified rates: none for the bare tracker, the first for the shield
+    rates = {line.split(" | ")[0]: line.split(" | ")[-2] for line in report.splitlines()
+             if line.startswith(("| `goal` | 3 |", "| `goal+shield` | 3 |"))}  # fmt: skip
+    assert rates["| `goal`"] == "- / - / -"
+    assert rates["| `goal+shield`"] == f"{by_policy['goal+shield']['intervention_rate']:.4f} / - / -"
     assert "![collision rate against goal rate, noise 1](tradeoff_noise1.png)" in report
     assert (out / "tradeoff_noise1.png").read_bytes().startswith(b"\x89PNG")
     failing = by_policy["goal"]["failing_seeds"]

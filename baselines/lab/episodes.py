@@ -27,13 +27,15 @@ def run_episode(
     Telemetry: ``solve_ms_median`` / ``solve_ms_p90`` (policy wall time per agent per step,
     ms), ``interventions`` and ``intervention_rate`` (when the policy reports ``intervened``),
     ``fallbacks`` (steps x agents where the policy reported a fallback), ``max_slack``,
-    ``softened`` (steps x agents whose constraints were softened: slack > 1e-6).
+    ``softened`` (steps x agents whose constraints were softened: slack > 1e-6), and when the
+    policy reports ``certified`` (the certified shield) ``backups`` (steps x agents executing a
+    stored backup) and ``uncertified`` (steps x agents outside the certificate).
     """
     observations, infos = env.reset(seed=seed)
     policy.reset(env, seed=seed)
     per_agent_ms: list[float] = []
-    interventions = fallbacks = softened = agent_steps = 0
-    reports_intervention = False
+    interventions = fallbacks = softened = agent_steps = backups = uncertified = 0
+    reports_intervention = reports_certificate = False
     max_slack = 0.0
     while env.agents:
         t0 = time.perf_counter()
@@ -55,6 +57,10 @@ def run_episode(
                     for a, t in tele.items():
                         mark[env.agent_name_mapping[a]] = bool(t.get("intervened"))
                     env.episode_log.mark("shield_intervened", mark)
+            if any("certified" in t for t in tele.values()):
+                reports_certificate = True
+                backups += sum(bool(t.get("backup")) for t in tele.values())
+                uncertified += sum(t.get("certified") is False for t in tele.values())
             fallbacks += sum(bool(t.get("fallback")) for t in tele.values())
             slacks = [float(t.get("slack", 0.0)) for t in tele.values()]
             max_slack = max([max_slack, *slacks])
@@ -77,6 +83,9 @@ def run_episode(
     if reports_intervention:
         row["interventions"] = interventions
         row["intervention_rate"] = interventions / max(agent_steps, 1)
+    if reports_certificate:
+        row["backups"] = backups
+        row["uncertified"] = uncertified
     return row
 
 

@@ -166,9 +166,18 @@ def stress_summary(rows: list[dict]) -> dict[str, Any]:
         "ms_per_agent_step": float(np.median(solve)) if solve else None,
         "failing_seeds": [r["seed"] for r in rows if not r["success"]],
     }
-    if any("intervention_rate" in r for r in rows):
-        out["intervention_rate"] = sum(r.get("interventions", 0) for r in rows) / steps
+    if all("intervention_rate" in r for r in rows):
+        out["intervention_rate"] = sum(r["interventions"] for r in rows) / steps
+    if all("backups" in r for r in rows):  # the certified shield (cells from 2026-12-24 on)
+        out["backup_rate"] = sum(r["backups"] for r in rows) / steps
+        out["uncertified_rate"] = sum(r["uncertified"] for r in rows) / steps
     return out
+
+
+def _shield_rates(s: dict[str, Any]) -> str:
+    """'intervention / backup / uncertified' rates of a cell, '-' for what its policy does not report."""
+    keys = ("intervention_rate", "backup_rate", "uncertified_rate")
+    return " / ".join("-" if s.get(k) is None else f"{s[k]:.4f}" for k in keys)
 
 
 def _rate(value: float, ci: list[float]) -> str:
@@ -183,8 +192,9 @@ def report_table(summaries: list[tuple[Cell, dict]]) -> list[str]:
             f"### Noise {noise:g} x W", "",
             "| policy | scenes | collision-free (95% CI) | agents collision-free | all goals | agents home "
             "| extra time to goal [s] | min clearance [m] | collisions a-a / a-mover / a-static / "
-            "mover-parked | fallback / softened rate | ms/agent-step |",
-            "|---|---|---|---|---|---|---|---|---|---|---|",
+            "mover-parked | fallback / softened rate | intervention / backup / uncertified rate "
+            "| ms/agent-step |",
+            "|---|---|---|---|---|---|---|---|---|---|---|---|",
         ]  # fmt: skip
         for cell, s in summaries:
             if cell.spec.env_options["noise_scale"] != noise or not s["scenes"]:
@@ -199,7 +209,7 @@ def report_table(summaries: list[tuple[Cell, dict]]) -> list[str]:
                 f"| {_rate(s['agents_collision_free'], s['agents_collision_free_ci95'])} "
                 f"| {_rate(s['goal_rate'], s['goal_ci95'])} "
                 f"| {_rate(s['agents_home'], s['agents_home_ci95'])} | {extra} | {clear} | {kinds} "
-                f"| {s['fallback_rate']:.4f} / {s['softened_rate']:.4f} | {ms} |"
+                f"| {s['fallback_rate']:.4f} / {s['softened_rate']:.4f} | {_shield_rates(s)} | {ms} |"
             )
         lines.append("")
     return lines
