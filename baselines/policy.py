@@ -13,6 +13,17 @@ from typing import Any
 
 import numpy as np
 
+#: A step whose reported ``slack`` (m/s, the largest violated row) exceeds this, or that reports
+#: ``fallback``, counts as softened: its constraints could not all be met (planner and shield alike).
+SOFTENED_SLACK = 1e-6
+
+
+def is_softened(telemetry: dict[str, Any]) -> bool:
+    """Whether one agent's step telemetry reports softened constraints (status ``softened`` or
+    ``brake``, ``fallback``, or ``slack`` above :data:`SOFTENED_SLACK`)."""
+    return (telemetry.get("status") in ("softened", "brake") or bool(telemetry.get("fallback", False))
+            or float(telemetry.get("slack", 0.0)) > SOFTENED_SLACK)  # fmt: skip
+
 
 class Policy(ABC):
     """Base class: ``reset`` with the env at the start of each episode, then ``act`` each step."""

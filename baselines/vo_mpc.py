@@ -43,7 +43,7 @@ from scipy.special import ndtri
 
 from baselines.estimation.kalman import DEFAULT_ACCEL_PSD
 from baselines.estimation.tracking import TRACKER_KINDS, optional_psd, tracker_settings
-from baselines.policy import Policy
+from baselines.policy import SOFTENED_SLACK, Policy
 from baselines.qp.mpc_qp import CvxpyTrackingQP, DenseTrackingQP, QPData, require_solver
 from baselines.vo.constraints import (
     DEFAULT_MAX_NEIGHBORS,
@@ -59,9 +59,6 @@ from baselines.vo.neighbors import NeighborPipeline
 from baselines.vo.settings import VOSettings
 from vo_env.noise import NoiseSpec
 from vo_env.validation import integer, positive
-
-#: A plan whose largest slack exceeds this (m/s) counts as softened (:func:`take_over_from`).
-SOFTENED_SLACK = 1e-6
 
 #: DAQP settings of the softened phase (zero Hessian on the slacks): a fixed proximal weight of 1
 #: solves it ~10x faster than the automatic default, to ~1e-5 in u. It can stall (once in 30,000

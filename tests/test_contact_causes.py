@@ -50,6 +50,19 @@ def test_each_cause_from_the_window_before_the_onset():
     assert cause_counts(onsets)["agent-agent"] == expected
 
 
+def test_a_planners_softened_plan_counts_as_softened():
+    """The VO-MPC reports its solver's status ("optimal" for a softened QP too): its slack and
+    fallback flags decide."""
+    met = {"status": "optimal", "slack": 0.0, "fallback": False}
+    soft = {"status": "optimal", "slack": 0.4, "fallback": False}
+    failed = {"status": "optimal", "slack": 0.0, "fallback": True}
+    for other, cause in ((met, "rows met"), (soft, "softened"), (failed, "softened")):
+        causes = history({"agent_0": met, "agent_1": other})
+        assert causes.classify([(1, 0, 1, "agent-agent")], n_agents=3)[0].cause == cause
+        # a mover (slot 3) is not an agent of the call: only agent 0's reports count
+        assert causes.classify([(1, 0, 3, "agent-mover")], n_agents=3)[0].cause == "rows met"
+
+
 def test_no_telemetry_without_a_shield():
     causes = history({"agent_0": {}, "agent_1": {}})
     assert causes.classify([(1, 0, 1, "agent-agent")], n_agents=3)[0].cause == "no telemetry"

@@ -7,8 +7,9 @@ Replaying a failing episode with :class:`ContactCauses` watching gives, for ever
 ==================  ===========================================================================
 ``uncertified``     some involved agent took a step outside the certificate (``certified``
                     False: no certified action and no stored backup that still held)
-``softened``        some involved agent's filter met no input satisfying every row (status
-                    ``softened`` or ``brake``): the constraints were infeasible
+``softened``        some involved agent could not meet every row: a shield's status
+                    ``softened`` or ``brake``, a ``fallback``, or a reported ``slack`` above
+                    :data:`~baselines.policy.SOFTENED_SLACK` (a planner's softened plan)
 ``backup``          some involved agent was executing a stored backup
 ``rows met``        every step of every involved agent met its rows (and its certificate, if
                     the shield has one): the contact came from what the model leaves out (the
@@ -25,10 +26,11 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
+from baselines.policy import is_softened
+
 CAUSES = ("uncertified", "softened", "backup", "rows met", "no telemetry")
 #: Seconds before an onset whose telemetry decides its cause.
 WINDOW = 1.0
-_SOFTENED = ("softened", "brake")
 
 
 @dataclass(frozen=True)
@@ -58,14 +60,15 @@ class ContactCauses:
             raise ValueError(f"window must be a positive number of seconds, got {window!r}")
         self.agent_index = dict(agent_index)
         self.window_steps = max(1, round(window / dt))
-        #: per step: agent slot -> (status, certified, risk); status None without telemetry
-        self.history: list[dict[int, tuple[str | None, bool | None, float]]] = []
+        #: per step: agent slot -> (status, certified, risk, softened); status None without telemetry
+        self.history: list[dict[int, tuple[str | None, bool | None, float, bool]]] = []
 
     def record(self, telemetry: dict[str, dict[str, Any]]) -> None:
         """One step's ``policy.last_info``."""
         step = {}
         for a, t in telemetry.items():
-            step[self.agent_index[a]] = (t.get("status"), t.get("certified"), float(t.get("risk", 0.0)))
+            step[self.agent_index[a]] = (t.get("status"), t.get("certified"), float(t.get("risk", 0.0)),
+                                         is_softened(t))  # fmt: skip
         self.history.append(step)
 
     def classify(self, onset_log: list[tuple[int, int, int, str]], n_agents: int) -> list[Onset]:
@@ -80,19 +83,19 @@ class ContactCauses:
             reports = [rec[i] for rec in self.history[max(0, step - self.window_steps) : step]
                        for i in involved if i in rec]  # fmt: skip
             out.append(Onset(int(step), int(agent), int(other), kind, _cause(reports),
-                             sum(r for _, _, r in reports)))  # fmt: skip
+                             sum(r[2] for r in reports)))  # fmt: skip
         return out
 
 
-def _cause(reports: list[tuple[str | None, bool | None, float]]) -> str:
+def _cause(reports: list[tuple[str | None, bool | None, float, bool]]) -> str:
     """The first cause of :data:`CAUSES` that the window's reports show."""
-    if not reports or all(status is None for status, _, _ in reports):
+    if not reports or all(status is None for status, *_ in reports):
         return "no telemetry"
-    if any(certified is False for _, certified, _ in reports):
+    if any(certified is False for _, certified, *_ in reports):
         return "uncertified"
-    if any(status in _SOFTENED for status, _, _ in reports):
+    if any(softened for *_, softened in reports):
         return "softened"
-    if any(status == "backup" for status, _, _ in reports):
+    if any(status == "backup" for status, *_ in reports):
         return "backup"
     return "rows met"
 

@@ -12,8 +12,7 @@ from typing import Any
 
 import numpy as np
 
-#: A reported slack above this counts as a softened step (``softened`` in the episode row).
-SOFTENED_SLACK = 1e-6
+from baselines.policy import SOFTENED_SLACK
 
 
 def run_episode(
