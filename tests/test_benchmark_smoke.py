@@ -130,6 +130,17 @@ def test_planner_benchmark_json(planner_result):
     assert planner_result["machine"]["daqp_build"].startswith("cp3")
 
 
+def test_planner_benchmark_times_the_vo_mpc_behind_the_certified_shield(tmp_path_factory):
+    result = run_bench(
+        tmp_path_factory, "planner --sizes --steps 4 --policy vo-mpc+certified", "| paper4 | 12 |"
+    )
+    (row,) = result["rows"]
+    assert result["config"]["policy"] == "vo-mpc+certified"
+    assert row["fast"]["calls"] == 4 and row["fast"]["agent_ms_median"] > 0 and row["completed"]
+    assert row["cvxpy"] is None and "not run" in result["table"]  # no CVXPY path behind a shield
+    assert 'make_policy("vo-mpc+certified")' in " ".join(result["notes"])
+
+
 # ---------------------------------------------------------------------------- shield
 
 

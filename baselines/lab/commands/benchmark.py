@@ -776,6 +776,8 @@ PLANNER_MAX_RSS_BYTES = 1e9  # 1 GB, the 200-agent episode's peak RSS
 #: What the planner benchmark keeps of each episode's row.
 PLANNER_EPISODE_KEYS = ("scenario", "n_agents", "steps", "success", "goal_reached", "agents_at_goal",
                         "collisions", "min_distance", "fallbacks", "max_slack", "agent_steps")  # fmt: skip
+#: What ``--policy`` may time: the VO-MPC alone (the only one with a CVXPY path) or behind a shield.
+PLANNER_POLICIES = ("vo-mpc", "vo-mpc+shield", "vo-mpc+certified")
 
 
 @dataclass(frozen=True)
@@ -787,6 +789,7 @@ class PlannerJob:
     solver: str  # "dense" (fast path) or "cvxpy"
     seed: int
     max_steps: int | None  # cut the episode at this many steps (None: the scenario's limit)
+    policy: str = "vo-mpc"  # one of PLANNER_POLICIES; behind a shield the solver is "dense"
 
 
 def planner_job(job: PlannerJob) -> dict[str, Any]:
@@ -805,7 +808,8 @@ def planner_job(job: PlannerJob) -> dict[str, Any]:
     if job.max_steps is not None:
         options["max_steps"] = job.max_steps
     env = vo_env.parallel_env(job.scenario, **options)
-    policy = TimedPolicy(make_policy("vo-mpc", solver=job.solver))
+    inner = make_policy("vo-mpc", solver=job.solver) if job.policy == "vo-mpc" else make_policy(job.policy)
+    policy = TimedPolicy(inner)
     error = None
     try:
         row = run_episode(env, policy, job.seed)
@@ -835,10 +839,11 @@ def _run_planner_config(scenario: str, n: int | None, args: argparse.Namespace) 
     """Every job of one configuration, each in a fresh process; the row of the table's data."""
     fast = []
     for e in range(args.episodes):
-        job = PlannerJob(scenario, n, "dense", args.seed + e, args.steps)
+        job = PlannerJob(scenario, n, "dense", args.seed + e, args.steps, args.policy)
         fast.append(run_in_fresh_process(planner_job, job))
         _log_planner_job(job, fast[-1])
-    with_cvxpy = args.cvxpy_steps > 0 and (n is None or n <= args.cvxpy_max_agents)
+    sized = n is None or n <= args.cvxpy_max_agents
+    with_cvxpy = args.policy == "vo-mpc" and args.cvxpy_steps > 0 and sized
     cvx = None
     if with_cvxpy:
         job = PlannerJob(scenario, n, "cvxpy", args.seed, args.cvxpy_steps)
@@ -967,6 +972,12 @@ def _planner_targets(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
     ),
     arg("--no-paper4", action="store_true", help="skip the paper4 row"),
     arg("--seed", type=check.cli_int(0), default=0),
+    arg(
+        "--policy",
+        choices=PLANNER_POLICIES,
+        default="vo-mpc",
+        help="the VO-MPC alone, or behind the one-step or the certified shield (no CVXPY path then)",
+    ),
 )
 def planner_benchmark(args: argparse.Namespace) -> BenchResult:
     """VO-MPC wall time per agent-step (ms) and per team step (ms), peak RSS (MiB), safety and goals.
@@ -1007,7 +1018,8 @@ def planner_benchmark(args: argparse.Namespace) -> BenchResult:
         lines.append("| " + " | ".join(cells) + " |")
     cut = f"cut at {args.steps} steps" if args.steps else "run to the end"
     notes = [
-        f'`make_policy("vo-mpc")` (solver="dense", horizon {horizon}) on `paper4` and circle swaps, noise 1, '
+        f'`make_policy("{args.policy}")` (VO-MPC solver="dense", horizon {horizon}) on `paper4` and circle '
+        "swaps, noise 1, "
         f"{args.episodes} episode(s) per configuration from seed {args.seed} ({cut}), each in a fresh "
         "process with single-threaded BLAS (one core). ms/agent-step = `policy.act` wall time / live "
         "agents; team step = one `policy.act` call. "
@@ -1035,7 +1047,7 @@ def planner_benchmark(args: argparse.Namespace) -> BenchResult:
             "cvxpy_max_agents": args.cvxpy_max_agents,
             "episodes": args.episodes,
             "seed": args.seed,
-            "policy": "vo-mpc",
+            "policy": args.policy,
             "horizon": horizon,
             "noise_scale": 1.0,
         },
