@@ -279,6 +279,15 @@ def test_the_failure_corpus_is_the_stress_family_and_replays_its_failure(name, s
     assert row["collisions_by_kind"] == kinds
 
 
+@pytest.mark.parametrize("name, seed, kinds", CORPUS)
+def test_the_vo_mpc_behind_the_certified_shield_keeps_clear_of_the_corpus(name, seed, kinds):
+    """The scenes where the VO-MPC alone collides (asserted above): behind the certified shield
+    (its backups certified toward the movers, the filter's rows toward the agents) it does not."""
+    env = vo_env.parallel_env(scenario_file=DATA / name)
+    row = run_episode(env, make_policy("vo-mpc+certified"), seed=seed)
+    assert row["collisions"] == 0 and row["min_clearance"] > 0
+
+
 #: Tuning scenes of the corpus that the VO-MPC's time-to-collision slack weights fixed: with
 #: urgency_time=0 (weights by distance only) a mover's rows give way first and it strikes.
 URGENCY_FIXES = [("seed28.yaml", 28), ("seed10.yaml", 10)]
