@@ -43,7 +43,7 @@ from scipy.special import ndtri
 
 from baselines.estimation.kalman import DEFAULT_ACCEL_PSD
 from baselines.estimation.tracking import TRACKER_KINDS, optional_psd, tracker_settings
-from baselines.policy import SOFTENED_SLACK, Policy
+from baselines.policy import SOFTENED_SLACK, Policy, is_softened
 from baselines.qp.mpc_qp import CvxpyTrackingQP, DenseTrackingQP, QPData, require_solver
 from baselines.vo.constraints import (
     DEFAULT_MAX_NEIGHBORS,
@@ -255,8 +255,7 @@ class MPCBase(Policy):
             }
         self.last_info = info
         if self.take_over_softened:  # remember who was softened, for the next step
-            softened = [info[a]["fallback"] or info[a]["slack"] > SOFTENED_SLACK for a in agents]
-            self.neighbors.remember_softened(hosts, np.array(softened))
+            self.neighbors.remember_softened(hosts, np.array([is_softened(info[a]) for a in agents]))
         return actions
 
     # ------------------------------------------------------------------ pieces

@@ -279,8 +279,8 @@ def test_the_failure_corpus_is_the_stress_family_and_replays_its_failure(name, s
     assert row["collisions_by_kind"] == kinds
 
 
-@pytest.mark.parametrize("name, seed, kinds", CORPUS)
-def test_the_vo_mpc_behind_the_certified_shield_keeps_clear_of_the_corpus(name, seed, kinds):
+@pytest.mark.parametrize("name, seed", [(name, seed) for name, seed, _ in CORPUS])
+def test_the_vo_mpc_behind_the_certified_shield_keeps_clear_of_the_corpus(name, seed):
     """The scenes where the VO-MPC alone collides (asserted above): behind the certified shield
     (its backups certified toward the movers, the filter's rows toward the agents) it does not."""
     env = vo_env.parallel_env(scenario_file=DATA / name)

@@ -24,13 +24,22 @@ Replaying a failing episode with :class:`ContactCauses` watching gives, for ever
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, NamedTuple
 
 from baselines.policy import is_softened
 
 CAUSES = ("uncertified", "softened", "backup", "rows met", "no telemetry")
 #: Seconds before an onset whose telemetry decides its cause.
 WINDOW = 1.0
+
+
+class _Report(NamedTuple):
+    """One agent's telemetry of one step, as the causes read it."""
+
+    status: str | None  # None: the policy reports no status
+    certified: bool | None  # None: no certificate
+    risk: float
+    softened: bool  # :func:`~baselines.policy.is_softened`
 
 
 @dataclass(frozen=True)
@@ -60,15 +69,15 @@ class ContactCauses:
             raise ValueError(f"window must be a positive number of seconds, got {window!r}")
         self.agent_index = dict(agent_index)
         self.window_steps = max(1, round(window / dt))
-        #: per step: agent slot -> (status, certified, risk, softened); status None without telemetry
-        self.history: list[dict[int, tuple[str | None, bool | None, float, bool]]] = []
+        #: per step: agent slot -> its report
+        self.history: list[dict[int, _Report]] = []
 
     def record(self, telemetry: dict[str, dict[str, Any]]) -> None:
         """One step's ``policy.last_info``."""
         step = {}
         for a, t in telemetry.items():
-            step[self.agent_index[a]] = (t.get("status"), t.get("certified"), float(t.get("risk", 0.0)),
-                                         is_softened(t))  # fmt: skip
+            step[self.agent_index[a]] = _Report(t.get("status"), t.get("certified"),
+                                                float(t.get("risk", 0.0)), is_softened(t))  # fmt: skip
         self.history.append(step)
 
     def classify(self, onset_log: list[tuple[int, int, int, str]], n_agents: int) -> list[Onset]:
@@ -83,19 +92,19 @@ class ContactCauses:
             reports = [rec[i] for rec in self.history[max(0, step - self.window_steps) : step]
                        for i in involved if i in rec]  # fmt: skip
             out.append(Onset(int(step), int(agent), int(other), kind, _cause(reports),
-                             sum(r[2] for r in reports)))  # fmt: skip
+                             sum(r.risk for r in reports)))  # fmt: skip
         return out
 
 
-def _cause(reports: list[tuple[str | None, bool | None, float, bool]]) -> str:
+def _cause(reports: list[_Report]) -> str:
     """The first cause of :data:`CAUSES` that the window's reports show."""
-    if not reports or all(status is None for status, *_ in reports):
+    if not reports or all(r.status is None for r in reports):
         return "no telemetry"
-    if any(certified is False for _, certified, *_ in reports):
+    if any(r.certified is False for r in reports):
         return "uncertified"
-    if any(softened for *_, softened in reports):
+    if any(r.softened for r in reports):
         return "softened"
-    if any(status == "backup" for status, *_ in reports):
+    if any(r.status == "backup" for r in reports):
         return "backup"
     return "rows met"
 
