@@ -147,7 +147,10 @@ class CertifiedShield(VOShield):
         A = len(hosts)
         # the certificate's model: agents filtered in this call run this shield; the filter's own
         # ``active`` also drops neighbours it softened last step
-        active = nb.valid & np.isin(nb.ids, hosts)
+        # per entity id (and a last False entry for empty slots, id -1): filtered in this call
+        in_call = np.zeros(len(self.neighbors.radii) + 1, dtype=bool)
+        in_call[hosts] = True
+        active = nb.valid & in_call[nb.ids]
         if self.certify_agents:
             nb, need = replace(nb, active=active), np.ones(A, dtype=bool)
         else:  # the agents of the call are left to the filter's rows: the certificate sees the others

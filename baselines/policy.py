@@ -54,4 +54,5 @@ class Policy(ABC):
         return {}
 
     def clip(self, u: np.ndarray) -> np.ndarray:
-        return np.clip(u, -self.accel_limit, self.accel_limit)
+        """``u`` clipped to the input box ``+-accel_limit`` per axis (``np.clip``'s bits)."""
+        return np.minimum(np.maximum(u, -self.accel_limit), self.accel_limit)

@@ -85,6 +85,7 @@ policy) and :class:`ShieldWrapper` (a PettingZoo ParallelEnv wrapper, e.g. for S
 
 from __future__ import annotations
 
+import math
 import time
 from typing import Any
 
@@ -128,6 +129,16 @@ _EYE2 = np.eye(2)
 FALLBACK_STATUSES = ("softened", "brake", "backup", "uncertified")
 
 
+def _clip_box(u: np.ndarray, u_max: float) -> np.ndarray:
+    """``np.clip(u, -u_max, u_max)`` (the same bits for ``u_max > 0``) without its Python wrapper."""
+    return np.minimum(np.maximum(u, -u_max), u_max)
+
+
+def _finite2(u: np.ndarray) -> bool:
+    """Both entries of a (2,) vector finite."""
+    return math.isfinite(u[0]) and math.isfinite(u[1])
+
+
 def project_2d(
     g: np.ndarray,
     h: np.ndarray,
@@ -150,26 +161,27 @@ def project_2d(
         failure; ``u`` is zeros, the caller replaces it).
     """
     m = len(h)
-    lo_box = np.full(2, -u_max)
-    hi_box = np.full(2, u_max)
     try:
-        hi = np.concatenate([hi_box, np.full(m, np.inf)])
-        lo = np.concatenate([lo_box, h])
+        hi = np.full(m + 2, np.inf)
+        hi[:2] = u_max
+        lo = np.empty(m + 2)
+        lo[:2] = -u_max
+        lo[2:] = h
         u, _f, flag, _info = daqp.solve(_EYE2, -u_prop, g, hi, lo, np.zeros(m + 2, dtype=np.int32))
-        u = np.clip(np.asarray(u, dtype=float), -u_max, u_max)
-        if flag in (1, 2) and np.all(np.isfinite(u)) and (m == 0 or (g @ u - h).min() >= -SOLVED_TOL):
+        u = _clip_box(np.asarray(u, dtype=float), u_max)
+        if flag in (1, 2) and _finite2(u) and (m == 0 or (g @ u - h).min() >= -SOLVED_TOL):
             return u, 0.0, "projected"
         # infeasible (or inaccurate): z = [s (m), u (2)], min 0.5 |u - u_prop|^2 + rho sum s
         hess = np.zeros((m + 2, m + 2))
         hess[m:, m:] = _EYE2
         f = np.concatenate([rho * (np.ones(m) if weights is None else weights), -u_prop])
         a = np.hstack([np.eye(m), g])
-        hi = np.concatenate([np.full(m, np.inf), hi_box, np.full(m, np.inf)])
-        lo = np.concatenate([np.zeros(m), lo_box, h])
+        hi = np.concatenate([np.full(m, np.inf), np.full(2, u_max), np.full(m, np.inf)])
+        lo = np.concatenate([np.zeros(m), np.full(2, -u_max), h])
         z, _f, flag, _info = daqp.solve(hess, f, a, hi, lo, np.zeros(2 * m + 2, dtype=np.int32))
         z = np.asarray(z, dtype=float)
-        if flag in (1, 2) and np.all(np.isfinite(z)):
-            u = np.clip(z[m:], -u_max, u_max)
+        if flag in (1, 2) and np.isfinite(z).all():
+            u = _clip_box(z[m:], u_max)
             return u, float(max(0.0, (h - g @ u).max())), "softened"
     except Exception:  # never raise from inside the solver
         pass
@@ -282,15 +294,18 @@ class VOShield:
             x0 = np.array([infos[a]["state"] for a in agents], dtype=float).reshape(A, 4)
             radius = np.array([infos[a]["radius"] for a in agents], dtype=float).reshape(A)
             raw = [proposals[a] for a in agents]
-            u_prop = np.array([np.asarray(u, dtype=float).reshape(2) for u in raw])
+            try:  # one conversion for the whole team; any item that is not 2 numbers raises
+                u_prop = np.array(raw, dtype=float).reshape(A, 2)
+            except ValueError:
+                u_prop = np.array([np.asarray(u, dtype=float).reshape(2) for u in raw])
         except (KeyError, IndexError, ValueError, TypeError) as exc:
             problem = self._input_problem(proposals, infos)
             raise ValueError(problem or f"shield: bad input ({exc!r})") from None
-        finite = np.isfinite(u_prop).all(axis=1)
-        brake = np.clip(-x0[:, 2:] / self.dt, -self.u_max, self.u_max)
+        finite = np.logical_and.reduce(np.isfinite(u_prop), axis=1)
+        brake = _clip_box(-x0[:, 2:] / self.dt, self.u_max)
         u_prop = np.where(finite[:, None], u_prop, brake)
-        in_box = np.all(np.abs(u_prop) <= self.u_max, axis=1)
-        u_c = np.clip(u_prop, -self.u_max, self.u_max)  # what the env would apply
+        in_box = np.logical_and.reduce(np.abs(u_prop) <= self.u_max, axis=1)
+        u_c = _clip_box(u_prop, self.u_max)  # what the env would apply
 
         try:
             nb = self.neighbors.step(hosts, x0, [infos[a]["neighbors"] for a in agents])
@@ -383,7 +398,7 @@ class VOShield:
         if self.braking_share:
             g, h, used = self._cap_rows(x0, radius, nb, g, h, used)
         margin = np.einsum("ard,ad->ar", g, u_c) - h
-        safe = np.all(margin >= -SAFE_TOL, axis=1)
+        safe = np.logical_and.reduce(margin >= -SAFE_TOL, axis=1)
         out = u_c.copy()
         status = ["pass"] * A
         slack = np.zeros(A)
@@ -399,7 +414,7 @@ class VOShield:
             m = used[row]
             u, s, st = project_2d(g[row, m], h[row, m], u_c[row], self.u_max, self.rho, weight[row, m])
             if st == "brake":
-                u = np.clip(-x0[row, 2:] / self.dt, -self.u_max, self.u_max)
+                u = _clip_box(-x0[row, 2:] / self.dt, self.u_max)
                 s = float((h[row, m] - g[row, m] @ u).max(initial=0.0))
             out[row], slack[row], status[row] = u, max(s, 0.0), st
             qp_s[row] = time.perf_counter() - t

@@ -58,7 +58,7 @@ from baselines.vo.escape import choose_escape, escape_candidates, predicted_clea
 from baselines.vo.neighbors import NeighborPipeline
 from baselines.vo.settings import VOSettings
 from vo_env.noise import NoiseSpec
-from vo_env.validation import integer, positive
+from vo_env.validation import all_finite, integer, positive
 
 #: DAQP settings of the softened phase (zero Hessian on the slacks): a fixed proximal weight of 1
 #: solves it ~10x faster than the automatic default, to ~1e-5 in u. It can stall (once in 30,000
@@ -322,7 +322,7 @@ class MPCBase(Policy):
 
     def _pack(self, x0, xref, G, h, step, slack, i, v_cap=None) -> QPData:
         u_prev = self.inputs.get(i)
-        warm = None if u_prev is None else np.vstack([u_prev[1:], u_prev[-1:]])
+        warm = None if u_prev is None else np.concatenate([u_prev[1:], u_prev[-1:]])
         return QPData(x0=x0, xref=xref, G=G, h=h, step=step, slack=slack, n_rows=len(h), u_warm=warm,
                       v_cap=v_cap)  # fmt: skip
 
@@ -505,7 +505,7 @@ def usable_solution(u: Any, x: Any, horizon: int, u_max: float) -> bool:
     u, x = np.asarray(u, dtype=float), np.asarray(x, dtype=float)
     if u.shape != (horizon, 2) or x.shape != (horizon + 1, 4):
         return False
-    if not (np.isfinite(u).all() and np.isfinite(x).all()):
+    if not (all_finite(u) and all_finite(x)):
         return False
     return bool(np.abs(u).max(initial=0.0) <= u_max * (1.0 + INPUT_BOX_TOLERANCE))
 

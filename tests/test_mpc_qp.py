@@ -508,22 +508,3 @@ def test_slack_layout_agrees_with_the_generic_reference(dyn: DoubleIntegrator, d
         laid3.solve(broken)
     with pytest.raises(ValueError, match="slack_layout"):
         CvxpyTrackingQP(dyn, horizon=N, max_rows=C, max_slacks=L, slack_layout=(3, 0))  # 8 % 3
-
-
-@pytest.mark.filterwarnings("ignore:overflow encountered:RuntimeWarning")
-@pytest.mark.filterwarnings("ignore:invalid value encountered:RuntimeWarning")
-@pytest.mark.parametrize(
-    "values, finite",
-    [
-        ([1.0, -2.0, 3.5], True),
-        ([1e308, 1e308, -1e308], True),  # the sum overflows, the entries are finite
-        ([1.0, np.inf], False),
-        ([np.inf, -np.inf], False),  # the sum is NaN
-        ([0.0, np.nan], False),
-        ([], True),
-    ],
-)
-def test_all_finite_agrees_with_isfinite(values, finite):
-    arr = np.array(values, dtype=float)
-    assert mq._all_finite(arr) is finite
-    assert finite == bool(np.isfinite(arr).all())

@@ -441,3 +441,22 @@ def test_the_validation_layer():
     with pytest.raises(ValueError, match=r"^mode must be one of 'a', 'b'; got 1"):
         check.choice("mode", 1, ("a", "b"))
     assert isinstance(Scenario("s", [[0, 0]], [[1, 1]], [0.1], max_steps=np.int64(5)).max_steps, int)
+
+
+@pytest.mark.filterwarnings("ignore:overflow encountered:RuntimeWarning")
+@pytest.mark.filterwarnings("ignore:invalid value encountered:RuntimeWarning")
+@pytest.mark.parametrize(
+    "values, finite",
+    [
+        ([1.0, -2.0, 3.5], True),
+        ([1e308, 1e308, -1e308], True),  # the sum overflows, the entries are finite
+        ([1.0, np.inf], False),
+        ([np.inf, -np.inf], False),  # the sum is NaN
+        ([0.0, np.nan], False),
+        ([], True),
+    ],
+)
+def test_all_finite_agrees_with_isfinite(values, finite):
+    arr = np.array(values, dtype=float)
+    assert check.all_finite(arr) is finite
+    assert finite == bool(np.isfinite(arr).all())

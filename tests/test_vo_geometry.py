@@ -18,6 +18,7 @@ from baselines.vo.geometry import (
     collision_cone,
     in_cone,
     kappa,
+    planar_norm,
     ray_hits_disc,
     side_normal,
     time_to_collision,
@@ -633,3 +634,13 @@ def test_time_to_collision_is_where_the_ray_enters_the_disc(v, p, r):
         assert np.hypot(*(t * v - p)) == pytest.approx(r, rel=1e-6, abs=1e-9)  # on the disc's rim
         earlier = 0.999 * t
         assert np.hypot(*(earlier * v - p)) >= r * (1 - 1e-9)  # and not inside before
+
+
+@PROPS
+@given(v=st.lists(st.tuples(st.floats(-1e150, 1e150), st.floats(-1e150, 1e150)), min_size=1, max_size=20))
+def test_planar_norm_has_the_bits_of_numpy_norm(v: list[tuple[float, float]]) -> None:
+    arr = np.array(v, dtype=float).reshape(-1, 2)
+    got = planar_norm(arr)
+    want = np.linalg.norm(arr, axis=-1)
+    assert got.shape == want.shape
+    assert np.array_equal(got.view(np.int64), want.view(np.int64))

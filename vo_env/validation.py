@@ -53,6 +53,16 @@ __all__ = [
 ]  # fmt: skip
 
 
+def all_finite(arr: np.ndarray) -> bool:
+    """True when every entry of the float array ``arr`` is finite.
+
+    A finite sum proves it (any inf or NaN entry makes the sum inf or NaN); only a non-finite
+    sum (which a huge finite array can also give) is checked entry by entry. One reduction
+    instead of two on the common path.
+    """
+    return math.isfinite(float(arr.sum())) or bool(np.isfinite(arr).all())
+
+
 def is_number(value: Any) -> bool:
     """True for a real number (int, float, NumPy int/float), False for bool, complex, str, None..."""
     if isinstance(value, (bool, np.bool_)):

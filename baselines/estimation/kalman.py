@@ -449,6 +449,8 @@ class BatchTeamTracker(_CVTrackerBase):
         # _gidx[g, u] = index in [px, py, vx, vy] of local state u of group g
         self._gidx = np.array([[0, 2], [1, 3]]) if self.axis_decoupled else np.arange(4)[None, :]
         gi = self._gidx
+        # the same index sets as slices (every group is 0::2 / 1::2, or 0::1): cheaper copies
+        self._gslices = [slice(int(idx[0]), None, int(idx[1] - idx[0]) if len(idx) > 1 else 1) for idx in gi]
         self._Qg = self.Q[gi[:, :, None], gi[:, None, :]][..., None]  # (G, d, d, 1)
         self._Rg = self.R[gi[:, :, None], gi[:, None, :]]  # (G, d, d)
         self._P0g = self.P0[gi[:, :, None], gi[:, None, :]][..., None]  # (G, d, d, 1)
@@ -571,9 +573,9 @@ class BatchTeamTracker(_CVTrackerBase):
         k = x.shape[-1]
         means = np.empty((k, 4))
         covs = np.zeros((k, 4, 4))
-        for g, idx in enumerate(self._gidx):
+        for g, idx in enumerate(self._gslices):
             means[:, idx] = x[g].T
-            covs[:, idx[:, None], idx[None, :]] = P[g].transpose(2, 0, 1)
+            covs[:, idx, idx] = P[g].transpose(2, 0, 1)
         return means, covs
 
     def all_estimates(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:

@@ -65,7 +65,7 @@ from typing import Any, Protocol, runtime_checkable
 import numpy as np
 import scipy.sparse as sp
 
-from vo_env.validation import integer, number
+from vo_env.validation import all_finite, integer, number
 
 try:  # the fast path's solver (a core dependency); checked where a planner is built
     import daqp
@@ -251,13 +251,6 @@ class _Checked:
     v_cap: float | None  # m/s per axis
 
 
-def _all_finite(arr: np.ndarray) -> bool:
-    """True when every entry of the float array is finite: a finite sum proves it (any inf or
-    NaN entry makes the sum inf or NaN), and only a non-finite sum (which a huge finite array can
-    also give) is checked entry by entry. One reduction instead of two on the common path."""
-    return math.isfinite(float(arr.sum())) or bool(np.isfinite(arr).all())
-
-
 def _cap_of(c: _Checked) -> float:
     """The instance's speed cap, m/s (``inf`` when it has none)."""
     return math.inf if c.v_cap is None else c.v_cap
@@ -406,13 +399,13 @@ class _TrackingQPBase:
         x0 = np.asarray(data.x0, dtype=float)
         if x0.shape != (nx,):
             raise ValueError(f"x0 must have shape ({nx},), got {x0.shape}")
-        if not _all_finite(x0):
+        if not all_finite(x0):
             raise ValueError("x0 must be finite")
         xref = np.asarray(data.xref, dtype=float)
         if xref.shape != (n + 1, nx):
             raise ValueError(f"xref must have shape ({n + 1}, {nx}), got {xref.shape}")
         xref = xref[1:]
-        if not _all_finite(xref):
+        if not all_finite(xref):
             raise ValueError("xref must be finite")
         g = np.asarray(data.G, dtype=float)
         if g.ndim != 2 or g.shape[1] != nx:
@@ -429,9 +422,9 @@ class _TrackingQPBase:
             if np.shape(arr) != (c,):
                 raise ValueError(f"{name} must have shape ({c},) like G, got {np.shape(arr)}")
         g, h = g[:m], h[:m]
-        if not _all_finite(g):
+        if not all_finite(g):
             raise ValueError("G must be finite in the used rows")
-        if not _all_finite(h):
+        if not all_finite(h):
             raise ValueError("h must be finite in the used rows")
         step = _int_field(data.step, "step", m, 1, n)
         if m and self.max_slacks == 0:
@@ -442,7 +435,7 @@ class _TrackingQPBase:
             u_warm = np.asarray(u_warm, dtype=float)
             if u_warm.shape != (n, self.nu):
                 raise ValueError(f"u_warm must have shape ({n}, {self.nu}), got {u_warm.shape}")
-            if not _all_finite(u_warm):
+            if not all_finite(u_warm):
                 raise ValueError("u_warm must be finite")
         v_cap = data.v_cap
         if v_cap is not None:
@@ -682,7 +675,8 @@ class DenseTrackingQP(_TrackingQPBase):
         z, _fval, flag, info = daqp.solve(hess, f, a, hi, lo, sense, **opts)
         status = DAQP_EXIT_STATUS.get(int(flag), f"daqp_exitflag_{int(flag)}")
         info = info if isinstance(info, dict) else {}
-        lam = np.asarray(info.get("lam", np.zeros(hi.shape[0])), dtype=float)
+        lam = info.get("lam")
+        lam = np.zeros(hi.shape[0]) if lam is None else np.asarray(lam, dtype=float)
         return np.asarray(z, dtype=float), status, lam, info.get("iterations")
 
     def _soft_system(
@@ -729,7 +723,7 @@ class DenseTrackingQP(_TrackingQPBase):
         if self.backend == "daqp":
             z0 = None
             if c.u_warm is not None:
-                z0 = self._rc @ np.clip(c.u_warm.reshape(-1), -self.u_max, self.u_max)
+                z0 = self._rc @ np.minimum(np.maximum(c.u_warm.reshape(-1), -self.u_max), self.u_max)
             w, status, lam, it = self._daqp(self._eye, ft, a, hi, lo, z0, self.solver_options)
             iters += it or 0
             if status in _OK_STATUS:
@@ -779,7 +773,7 @@ class DenseTrackingQP(_TrackingQPBase):
                 w, s, status, iters = self._solve_one(c, ft, *self._system(asm, c, i))
             except Exception as exc:  # never raise from inside the solver
                 w, status = None, f"failed: {type(exc).__name__}"
-            if w is None or not (np.all(np.isfinite(w)) and np.all(np.isfinite(s))):
+            if w is None or not (all_finite(w) and all_finite(s)):
                 status = status if status not in _OK_STATUS else "failed"
                 out.append(self._failure(c.x0, status, ti, iters))
                 continue

@@ -32,6 +32,7 @@ from scipy.special import ndtr
 
 from baselines.vo.constraints import NeighborSet
 from baselines.vo.escape import candidate_inputs, escape_candidates, flee_directions
+from baselines.vo.geometry import planar_norm
 from vo_env.noise import NoiseSpec
 
 #: s, how far ahead a backup is checked (it must end at rest before this).
@@ -246,11 +247,11 @@ def check_paths(
     dist = np.sqrt(np.einsum("acbkti,acbkti->acbkt", offset, offset))
     contact = (radius[:, None] + nb.radii)[:, None, None, :, None]  # (A, 1, 1, K, 1)
     need = contact + margin + (q * sigma + spread)[:, None, None]
-    now = np.linalg.norm(x0[:, None, :2] - nb.mean[:, :, 0, :2], axis=-1)[:, None, None, :, None]
+    now = planar_norm(x0[:, None, :2] - nb.mean[:, :, 0, :2])[:, None, None, :, None]
     ok = (dist >= need) | (dist >= now)
     # toward an agent that avoids, a pair already too close passes while the host is not the one
     # closing in: the gap may shrink by no more than the neighbour's own displacement
-    own = np.linalg.norm(paths - nb.mean[:, :, :1, :2], axis=-1)[:, None, None]  # (A, 1, 1, K, S+1)
+    own = planar_norm(paths - nb.mean[:, :, :1, :2])[:, None, None]  # (A, 1, 1, K, S+1)
     ok |= nb.active[:, None, None, :, None] & (dist >= now - own)
     ok |= ~nb.valid[:, None, None, :, None]
     clear = ok.all(axis=(3, 4))  # (A, C, B)
@@ -278,6 +279,6 @@ def step_risk(
     :func:`certify` (their step 0 is the same time). Summed over an episode it bounds the
     probability of any contact of the host under the Gaussian model (Boole's inequality).
     """
-    d = np.linalg.norm(x1[:, None, :2] - paths[:, :, 0], axis=-1)
+    d = planar_norm(x1[:, None, :2] - paths[:, :, 0])
     p = ndtr(-(d - radius[:, None] - nb.radii) / sigma[:, :, 0])
     return np.where(nb.valid, p, 0.0).sum(axis=1)

@@ -25,6 +25,7 @@ from baselines.vo.geometry import (
     closest_approach,
     collision_cone,
     kappa,
+    planar_norm,
     side_normal,
     time_to_collision,
     truncated_half_plane,
@@ -152,7 +153,7 @@ def gather_neighbors(
     rows = row_of[obs] if len(obs) else np.zeros(0, dtype=int)
     keep = rows >= 0
     d = np.full(len(obs), np.inf)
-    d[keep] = np.linalg.norm(means[keep, :2] - host_pos[rows[keep]], axis=1)
+    d[keep] = planar_norm(means[keep, :2] - host_pos[rows[keep]])
     keep &= d <= sensing_radius
     sel = np.flatnonzero(keep)
     key = d[sel]
@@ -189,7 +190,7 @@ def gather_neighbors(
         vel_cov.reshape(A * k_max, N1 - 1, 2, 2)[slot] = vel.reshape(-1, N1 - 1, 2, 2)
         pos_cov.reshape(A * k_max, 2, 2)[slot] = c0[:, :2, :2] + Qk[0, :2, :2]  # F^0 = I
     # park empty slots far away so the geometry stays finite and never binds
-    mean[~valid, :, 0] = host_pos[np.nonzero(~valid)[0], 0, None] + _FAR
+    np.copyto(mean[..., 0], (host_pos[:, 0] + _FAR)[:, None, None], where=~valid[..., None])
     safe = np.where(valid, ids, 0)
     return NeighborSet(
         ids=ids,
@@ -253,11 +254,11 @@ def urgency_weights(
     """
     rel = nb.mean[:, :, 0, :2] - host_pos[:, None, :]
     reach = radius[:, None] + nb.radii
-    gap = np.maximum(np.linalg.norm(rel, axis=-1) - reach, 1e-3)
-    w = np.clip(urgency / gap, 1.0, 20.0)
+    gap = np.maximum(planar_norm(rel) - reach, 1e-3)
+    w = np.minimum(np.maximum(urgency / gap, 1.0), 20.0)  # np.clip's bits, without its wrapper
     if urgency_time > 0.0 and host_vel is not None:
         ttc = time_to_collision(host_vel[:, None, :] - nb.mean[:, :, 0, 2:], rel, reach)
-        w = np.maximum(w, np.clip(urgency_time / np.maximum(ttc, 1e-3), 1.0, 20.0))
+        w = np.maximum(w, np.minimum(np.maximum(urgency_time / np.maximum(ttc, 1e-3), 1.0), 20.0))
     return w
 
 
@@ -308,8 +309,8 @@ def separation_speed_cap(
         (A,) caps in m/s (``inf`` where nothing is ahead and ``sight`` is None).
     """
     offset = nb.mean[:, :, 0, :2] - host_pos[:, None, :]  # (A, K, 2)
-    dist = np.linalg.norm(offset, axis=-1)
-    speed = np.linalg.norm(host_vel, axis=-1)
+    dist = planar_norm(offset)
+    speed = planar_norm(host_vel)
     along = np.einsum("akd,ad->ak", offset, host_vel)
     ahead = nb.valid & (along > ahead_cos * dist * speed[:, None]) & (speed[:, None] > 0.0)
     gap = np.maximum(dist - radius[:, None] - nb.radii, 0.0)
@@ -389,7 +390,7 @@ def braking_barrier(
         ``(normals (L, 2), rhs (L))``.
     """
     offset = host_pos - nb_pos  # neighbour -> host
-    dist = np.linalg.norm(offset, axis=-1)
+    dist = planar_norm(offset)
     n = offset / np.maximum(dist, 1e-9)[..., None]
     sd_p = np.sqrt(np.maximum(np.einsum("...d,...de,...e->...", n, pos_cov, n), 0.0))
     sd_v = np.sqrt(np.maximum(np.einsum("...d,...de,...e->...", n, vel_cov, n), 0.0))
@@ -548,7 +549,7 @@ class VOConstraintBuilder:
         r = radius[:, None] + nb.radii + self.safety_margin  # (A, K)
         if self.position_uncertainty:
             p0 = p_ij[:, :, 0]
-            dirn = p0 / np.maximum(np.linalg.norm(p0, axis=-1, keepdims=True), 1e-12)
+            dirn = p0 / np.maximum(planar_norm(p0), 1e-12)[..., None]
             pos_delta = self.position_delta
             if self.passive_position_delta != self.position_delta:
                 pos_delta = np.where(nb.active, self.position_delta, self.passive_position_delta)

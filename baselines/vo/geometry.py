@@ -38,6 +38,7 @@ __all__ = [
     "collision_cone",
     "in_cone",
     "kappa",
+    "planar_norm",
     "ray_hits_disc",
     "side_normal",
     "time_to_collision",
@@ -83,6 +84,12 @@ def _dot(a: FloatArray, b: FloatArray) -> FloatArray:
     fraction of the cost of a reduction over a length-2 axis.
     """
     return a[..., 0] * b[..., 0] + a[..., 1] * b[..., 1]
+
+
+def planar_norm(v: FloatArray) -> FloatArray:
+    """Euclidean norm (...) over a last axis of length 2: the same bits as
+    ``np.linalg.norm(v, axis=-1)`` (two squares, one sum, a square root) without its reduction."""
+    return np.sqrt(v[..., 0] * v[..., 0] + v[..., 1] * v[..., 1])
 
 
 def _cross(a: FloatArray, b: FloatArray) -> FloatArray:
@@ -288,7 +295,6 @@ def choose_side(
     """
     v = _as_vec(v_ij, "v_ij")
     p = _as_vec(p_ij, "p_ij")
-    _as_radius(r)
     rr = _as_radius(r)
     if not np.isfinite(head_on_band) or head_on_band < 0:
         raise ValueError(f"head_on_band must be a finite number >= 0, got {head_on_band!r}")
