@@ -8,8 +8,9 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 import vo_env
+from vo_env import sensing
 from vo_env.noise import PAPER_W, NoiseSpec, cholesky_psd, correlate
-from vo_env.sensing import nearest_neighbors
+from vo_env.sensing import nearest_from_distances, nearest_neighbors
 from vo_env.simulator import World
 
 
@@ -80,6 +81,29 @@ def test_noise_spec_validation():
         NoiseSpec(process=-np.eye(4))
     L = cholesky_psd(np.diag([1.0, 0.0, 2.0, 0.0]))
     np.testing.assert_allclose(L @ L.T, np.diag([1.0, 0.0, 2.0, 0.0]), atol=1e-12)
+
+
+@given(
+    shape=st.tuples(st.integers(1, 5), st.integers(1, 6), st.integers(2, 14)),
+    k=st.integers(1, 10),
+    radius=st.sampled_from([0.5, 2.0, np.inf]),
+    seed=st.integers(0, 10_000),
+)
+def test_selecting_minima_equals_the_stable_sort(shape, k, radius, seed):
+    """Neighbour selection by repeated minima gives the stable sort's slots and distances, ties
+    (equal distances, -0.0 against 0.0) and +inf entries included."""
+    rng = np.random.default_rng(seed)
+    d = rng.choice([0.0, -0.0, 0.25, 0.5, 1.0, 3.0, np.inf], size=shape)
+    mixed = rng.random(shape) < 0.5  # continuous distances among the tied ones
+    d[mixed] = rng.uniform(0.0, 4.0, shape)[mixed]
+    selected = nearest_from_distances(d, k, radius)
+    limit, sensing.SELECT_MAX = sensing.SELECT_MAX, 0  # force the sort
+    try:
+        sorted_ = nearest_from_distances(d, k, radius)
+    finally:
+        sensing.SELECT_MAX = limit
+    np.testing.assert_array_equal(selected[0], sorted_[0])
+    assert np.array_equal(selected[1].view(np.int64), sorted_[1].view(np.int64))
 
 
 @given(

@@ -12,6 +12,8 @@ from scipy.spatial import cKDTree
 
 #: Teams up to this many entities use the brute-force path.
 BRUTE_FORCE_MAX = 64
+#: Up to this many neighbour slots are selected by repeated minima, more by a stable sort.
+SELECT_MAX = 8
 
 
 def center_distances(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -158,10 +160,27 @@ def nearest_from_distances(d: np.ndarray, k: int, radius: float = np.inf) -> tup
     k_eff = min(k, d.shape[-1] - 1)
     if k_eff <= 0:
         return np.full((*d.shape[:-1], k), -1, dtype=np.intp), np.full((*d.shape[:-1], k), np.inf)
-    # stable sort on (distance, index): argsort with kind="stable" keeps index order on ties
-    order = np.argsort(d, axis=-1, kind="stable")[..., :k_eff]
-    dk = np.take_along_axis(d, order, axis=-1)
-    return _pad_slots(order, dk, k, radius)
+    if k_eff > SELECT_MAX or np.isnan(d).any():
+        # stable sort on (distance, index): argsort with kind="stable" keeps index order on ties
+        order = np.argsort(d, axis=-1, kind="stable")[..., :k_eff]
+        dk = np.take_along_axis(d, order, axis=-1)
+        return _pad_slots(order, dk, k, radius)
+    # k_eff rounds of "take the first minimum of each row, then strike it out": the same slots
+    # and ties as the stable sort, up to slots at +inf, which _pad_slots empties either way
+    e = d.shape[-1]
+    work = d.reshape(-1, e).copy()
+    flat = work.reshape(-1)
+    first = np.arange(work.shape[0]) * e
+    order = np.empty((work.shape[0], k_eff), dtype=np.intp)
+    dk = np.empty((work.shape[0], k_eff))
+    for j in range(k_eff):
+        i = work.argmin(axis=1)
+        order[:, j] = i
+        at = first + i
+        dk[:, j] = flat.take(at)
+        flat[at] = np.inf
+    lead = d.shape[:-1]
+    return _pad_slots(order.reshape(*lead, k_eff), dk.reshape(*lead, k_eff), k, radius)
 
 
 def _pad_slots(order: np.ndarray, dk: np.ndarray, k: int, radius: float) -> tuple[np.ndarray, np.ndarray]:

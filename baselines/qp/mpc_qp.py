@@ -387,6 +387,8 @@ class _TrackingQPBase:
             raise ValueError(f"velocity_index {velocity_index!r} is not a set of state indices")
         self.velocity_index = vi
         self.Phi, self.Gam = _prediction(a, b, self.horizon)
+        self._phi_flat = np.ascontiguousarray(self.Phi.reshape(-1, self.nx))  # (N nx, nx)
+        self._gam_flat = np.ascontiguousarray(self.Gam.reshape(self.horizon * self.nx, -1))  # (N nx, N nu)
         # largest change of each bounded velocity component in one step (u_max dt), m/s
         self._dv_step = self.u_max * np.abs(b[list(vi)]).sum(axis=1)
 
@@ -463,7 +465,8 @@ class _TrackingQPBase:
         """Nominal states (N+1, nx) from ``x0`` under inputs ``u`` (N, nu)."""
         x = np.empty((self.horizon + 1, self.nx))
         x[0] = x0
-        x[1:] = self.Phi @ x0 + self.Gam @ u.reshape(-1)
+        # one product each with the stacked 2-D maps (the bits of the per-step products)
+        x[1:] = (self._phi_flat @ x0 + self._gam_flat @ u.reshape(-1)).reshape(self.horizon, self.nx)
         return x
 
     def _failure(self, x0: np.ndarray, status: str, t0: float, iters: int | None) -> QPSolution:
