@@ -199,7 +199,7 @@ def test_sweep_benchmark_json(sweep_result):
 @pytest.fixture(scope="module")
 def batched_result(tmp_path_factory) -> dict:
     command = ("batched --n-agents 3 --worlds 1 4 --vmas-worlds 2 --seconds 0.05 --train-timesteps 96 "
-               "--train-worlds 2")  # fmt: skip
+               "--train-worlds 2 --torch-threads 1 2")  # fmt: skip
     return run_bench(tmp_path_factory, command, "| BatchedEnv | 4 |")
 
 
@@ -218,8 +218,10 @@ def test_batched_benchmark_json(batched_result):
     assert [t["name"] for t in batched_result["targets"]][:2] == ["batched env", "batched env vs VMAS"]
     assert all(r["agent_steps_per_s"] > 0 for r in rows) and rows[0]["ratio"] == 1.0
     runs = batched_result["training"]
-    assert [r["kind"] for r in runs] == ["parallel", "batched"] and all(r["slots"] == 6 for r in runs)
-    assert 0 < runs[1]["real_steps"] <= runs[1]["slot_steps"]
+    assert [(r["kind"], r["threads"]) for r in runs] == [("parallel", 1), ("batched", 1), ("parallel", 2),
+                                                         ("batched", 2)]  # fmt: skip
+    assert all(r["slots"] == 6 for r in runs)
+    assert all(0 < r["real_steps"] <= r["slot_steps"] for r in runs if r["kind"] == "batched")
     assert_met_or_not(batched_result)
 
 

@@ -473,9 +473,24 @@ def vmas_version() -> str | None:
         return None
 
 
-def _time_ppo(kind: str, n_agents: int, n_worlds: int, timesteps: int, seed: int) -> dict[str, Any]:
-    """End-to-end SB3 PPO on the ParallelEnv slots (``kind="parallel"``) or the batched ones."""
+def _time_ppo(
+    kind: str, n_agents: int, n_worlds: int, timesteps: int, seed: int, threads: int = 1
+) -> dict[str, Any]:
+    """End-to-end SB3 PPO on the ParallelEnv slots (``kind="parallel"``) or the batched ones, with
+    ``threads`` torch intra-op threads (the env steps in the same thread between updates)."""
     import torch
+
+    previous = torch.get_num_threads()
+    torch.set_num_threads(threads)
+    try:
+        return _ppo_run(kind, n_agents, n_worlds, timesteps, seed, threads)
+    finally:
+        torch.set_num_threads(previous)
+
+
+def _ppo_run(
+    kind: str, n_agents: int, n_worlds: int, timesteps: int, seed: int, threads: int
+) -> dict[str, Any]:
     from stable_baselines3.common.logger import Logger
 
     import vo_env
@@ -484,7 +499,6 @@ def _time_ppo(kind: str, n_agents: int, n_worlds: int, timesteps: int, seed: int
     from agents.vec_env import MultiAgentVecEnv
     from agents.wrappers import ScaleActions, ScaleObservations, observation_scale
 
-    torch.set_num_threads(1)
     options = {"n_agents": n_agents, "on_collision": "terminate", "terminate_on_goal": False}
     if kind == "parallel":
 
@@ -504,7 +518,8 @@ def _time_ppo(kind: str, n_agents: int, n_worlds: int, timesteps: int, seed: int
     seconds = time.perf_counter() - start
     steps = model.num_timesteps
     real = int(venv.real_steps)
-    return {"kind": kind, "worlds": n_worlds, "slots": venv.num_envs, "n_steps": n_steps, "seconds": seconds,
+    return {"kind": kind, "threads": threads, "worlds": n_worlds, "slots": venv.num_envs, "n_steps": n_steps,
+            "seconds": seconds,
             "slot_steps": steps, "real_steps": real, "slot_steps_per_s": steps / seconds,
             "real_steps_per_s": None if real is None else real / seconds}  # fmt: skip
 
@@ -536,6 +551,13 @@ def _time_ppo(kind: str, n_agents: int, n_worlds: int, timesteps: int, seed: int
         "more real transitions per slot-step, and scatter more",
     ),
     arg("--train-worlds", type=check.cli_int(1), default=16, help="worlds (or ParallelEnvs) in the PPO runs"),
+    arg(
+        "--torch-threads",
+        type=check.cli_int(1, 64),
+        nargs="+",
+        default=[1],
+        help="torch intra-op threads of the PPO runs (one pair of runs per value, e.g. 1 2)",
+    ),
     arg("--seed", type=check.cli_int(0), default=0),
 )
 def batched_benchmark(args: argparse.Namespace) -> BenchResult:
@@ -584,22 +606,23 @@ def batched_benchmark(args: argparse.Namespace) -> BenchResult:
                                    f"{ratio:.1f}x", ratio >= VMAS_TARGET_RATIO))  # fmt: skip
     training = []
     if args.train_timesteps:
-        for kind in ("parallel", "batched"):
-            run = _time_ppo(kind, n, args.train_worlds, args.train_timesteps, args.seed)
-            training.append(run)
-            print(
-                f"  PPO on {kind}: {run['slot_steps_per_s']:,.0f} slot-steps/s", file=sys.stderr, flush=True
-            )
+        for threads in args.torch_threads:
+            for kind in ("parallel", "batched"):
+                run = _time_ppo(kind, n, args.train_worlds, args.train_timesteps, args.seed, threads)
+                training.append(run)
+                rate = run["slot_steps_per_s"]
+                print(f"  PPO on {kind}, {threads} torch thread(s): {rate:,.0f} slot-steps/s",
+                      file=sys.stderr, flush=True)  # fmt: skip
         lines += [
             "",
-            "| PPO on | slots | slot-steps/s | real agent-steps/s | seconds |",
-            "|---|---:|---:|---:|---:|",
+            "| PPO on | torch threads | slots | slot-steps/s | real agent-steps/s | seconds |",
+            "|---|---:|---:|---:|---:|---:|",
         ]
         for run in training:
             real = "n/a" if run["real_steps_per_s"] is None else f"{run['real_steps_per_s']:,.0f}"
-            lines.append(f"| {run['kind']} | {run['slots']} | {run['slot_steps_per_s']:,.0f} | {real} | "
-                         f"{run['seconds']:.1f} |")  # fmt: skip
-        rate = training[-1]["real_steps_per_s"]
+            lines.append(f"| {run['kind']} | {run['threads']} | {run['slots']} | "
+                         f"{run['slot_steps_per_s']:,.0f} | {real} | {run['seconds']:.1f} |")  # fmt: skip
+        rate = max(r["real_steps_per_s"] for r in training if r["kind"] == "batched")
         targets.append(make_target("PPO end to end", f">= {TRAIN_TARGET_RATE:,.0f} real agent-steps/s",
                                    f"{rate:,.0f}", rate >= TRAIN_TARGET_RATE))  # fmt: skip
     notes = [
@@ -614,15 +637,17 @@ def batched_benchmark(args: argparse.Namespace) -> BenchResult:
             else "VMAS is not installed (the bench extra has it), so it is not timed here."
         ),
         "PPO: SB3 PPO with minibatches of real transitions only (agents.padding_free, as train.py), "
-        "MlpPolicy, batch 2048, 10 epochs, rollouts of about 16,384 slot-steps, one torch "
-        f"thread, {args.train_worlds} worlds (ParallelEnvs behind MultiAgentVecEnv, or one BatchedEnv "
+        "MlpPolicy, batch 2048, 10 epochs, rollouts of about 16,384 slot-steps, "
+        f"{' or '.join(map(str, args.torch_threads))} torch thread(s), "
+        f"{args.train_worlds} worlds (ParallelEnvs behind MultiAgentVecEnv, or one BatchedEnv "
         "behind BatchedVecEnv), terminate_on_goal=False and on_collision='terminate' (train.py "
         "--hold-goal). 'Real' agent-steps exclude padding slots.",
         _ceiling_note(floor, rows),
         *[target_note(t) for t in targets],
     ]
     config = {key: getattr(args, key) for key in ("n_agents", "worlds", "seconds", "vmas_worlds",
-                                                  "train_timesteps", "train_worlds", "seed")}  # fmt: skip
+                                                  "train_timesteps", "train_worlds", "torch_threads",
+                                                  "seed")}  # fmt: skip
     data = {"config": config, "rows": rows, "training": training, "targets": targets}
     return BenchResult(data, "\n".join(lines), notes)
 
