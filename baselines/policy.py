@@ -13,6 +13,8 @@ from typing import Any
 
 import numpy as np
 
+from baselines.vo.geometry import clip_range
+
 #: A step whose reported ``slack`` (m/s, the largest violated row) exceeds this, or that reports
 #: ``fallback``, counts as softened: its constraints could not all be met (planner and shield alike).
 SOFTENED_SLACK = 1e-6
@@ -55,4 +57,4 @@ class Policy(ABC):
 
     def clip(self, u: np.ndarray) -> np.ndarray:
         """``u`` clipped to the input box ``+-accel_limit`` per axis (``np.clip``'s bits)."""
-        return np.minimum(np.maximum(u, -self.accel_limit), self.accel_limit)
+        return clip_range(u, -self.accel_limit, self.accel_limit)

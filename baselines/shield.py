@@ -109,6 +109,7 @@ from baselines.vo.constraints import (
     speed_caps,
     urgency_weights,
 )
+from baselines.vo.geometry import clip_range
 from baselines.vo.neighbors import NeighborPipeline
 from baselines.vo.settings import VOSettings
 from vo_env.validation import number, positive
@@ -130,8 +131,8 @@ FALLBACK_STATUSES = ("softened", "brake", "backup", "uncertified")
 
 
 def _clip_box(u: np.ndarray, u_max: float) -> np.ndarray:
-    """``np.clip(u, -u_max, u_max)`` (the same bits for ``u_max > 0``) without its Python wrapper."""
-    return np.minimum(np.maximum(u, -u_max), u_max)
+    """``u`` clipped to the input box ``+-u_max`` per axis (``np.clip``'s bits)."""
+    return clip_range(u, -u_max, u_max)
 
 
 def _finite2(u: np.ndarray) -> bool:

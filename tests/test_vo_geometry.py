@@ -14,6 +14,7 @@ from scipy.stats import norm
 from baselines.vo.geometry import (
     Cone,
     choose_side,
+    clip_range,
     closest_approach,
     collision_cone,
     in_cone,
@@ -644,3 +645,15 @@ def test_planar_norm_has_the_bits_of_numpy_norm(v: list[tuple[float, float]]) ->
     want = np.linalg.norm(arr, axis=-1)
     assert got.shape == want.shape
     assert np.array_equal(got.view(np.int64), want.view(np.int64))
+
+
+@PROPS
+@given(
+    x=st.lists(st.floats(allow_nan=True, allow_infinity=True), min_size=1, max_size=12),
+    lo=st.sampled_from([0.0, -0.0, -5.0, 1.0]) | st.floats(-1e6, 1e6),
+    width=st.sampled_from([0.0, 1.0]) | st.floats(0.0, 1e6),
+)
+def test_clip_range_has_the_bits_of_numpy_clip(x: list[float], lo: float, width: float) -> None:
+    arr = np.array([*x, 0.0, -0.0, lo, -lo], dtype=float)
+    hi = lo + width
+    assert np.array_equal(clip_range(arr, lo, hi).view(np.int64), np.clip(arr, lo, hi).view(np.int64))

@@ -65,6 +65,7 @@ from typing import Any, Protocol, runtime_checkable
 import numpy as np
 import scipy.sparse as sp
 
+from baselines.vo.geometry import clip_range
 from vo_env.validation import all_finite, integer, number
 
 try:  # the fast path's solver (a core dependency); checked where a planner is built
@@ -726,7 +727,7 @@ class DenseTrackingQP(_TrackingQPBase):
         if self.backend == "daqp":
             z0 = None
             if c.u_warm is not None:
-                z0 = self._rc @ np.minimum(np.maximum(c.u_warm.reshape(-1), -self.u_max), self.u_max)
+                z0 = self._rc @ clip_range(c.u_warm.reshape(-1), -self.u_max, self.u_max)
             w, status, lam, it = self._daqp(self._eye, ft, a, hi, lo, z0, self.solver_options)
             iters += it or 0
             if status in _OK_STATUS:

@@ -22,6 +22,7 @@ import numpy as np
 from baselines.vo.geometry import (
     Cone,
     choose_side,
+    clip_range,
     closest_approach,
     collision_cone,
     kappa,
@@ -255,10 +256,10 @@ def urgency_weights(
     rel = nb.mean[:, :, 0, :2] - host_pos[:, None, :]
     reach = radius[:, None] + nb.radii
     gap = np.maximum(planar_norm(rel) - reach, 1e-3)
-    w = np.minimum(np.maximum(urgency / gap, 1.0), 20.0)  # np.clip's bits, without its wrapper
+    w = clip_range(urgency / gap, 1.0, 20.0)
     if urgency_time > 0.0 and host_vel is not None:
         ttc = time_to_collision(host_vel[:, None, :] - nb.mean[:, :, 0, 2:], rel, reach)
-        w = np.maximum(w, np.minimum(np.maximum(urgency_time / np.maximum(ttc, 1e-3), 1.0), 20.0))
+        w = np.maximum(w, clip_range(urgency_time / np.maximum(ttc, 1e-3), 1.0, 20.0))
     return w
 
 

@@ -34,6 +34,7 @@ from scipy.special import erfcinv
 __all__ = [
     "Cone",
     "choose_side",
+    "clip_range",
     "closest_approach",
     "collision_cone",
     "in_cone",
@@ -84,6 +85,13 @@ def _dot(a: FloatArray, b: FloatArray) -> FloatArray:
     fraction of the cost of a reduction over a length-2 axis.
     """
     return a[..., 0] * b[..., 0] + a[..., 1] * b[..., 1]
+
+
+def clip_range(x: ArrayLike, lo: ArrayLike, hi: ArrayLike) -> FloatArray:
+    """``np.clip(x, lo, hi)`` without its Python wrapper: the same bits wherever ``lo <= hi``
+    (NaN stays NaN; the bound first, so a tie of signed zeros resolves as in ``np.clip``);
+    cheaper on the few-element arrays of one agent or one team."""
+    return np.minimum(hi, np.maximum(lo, x))
 
 
 def planar_norm(v: FloatArray) -> FloatArray:

@@ -519,8 +519,7 @@ def _ppo_run(
     steps = model.num_timesteps
     real = int(venv.real_steps)
     return {"kind": kind, "threads": threads, "worlds": n_worlds, "slots": venv.num_envs, "n_steps": n_steps,
-            "seconds": seconds,
-            "slot_steps": steps, "real_steps": real, "slot_steps_per_s": steps / seconds,
+            "seconds": seconds, "slot_steps": steps, "real_steps": real, "slot_steps_per_s": steps / seconds,
             "real_steps_per_s": None if real is None else real / seconds}  # fmt: skip
 
 
