@@ -263,16 +263,21 @@ class MPCBase(Policy):
         """(A, N+1, 4): previous plans shifted by one step and re-anchored at the measured state."""
         N = self.horizon
         host = np.empty((len(hosts), N + 1, 4))
+        planned = []
         for row, i in enumerate(hosts.tolist()):
-            plan = self.plans.get(i)
-            if plan is None:
-                host[row] = _coast(x0[row], N, self.dt)
+            if i in self.plans:
+                planned.append(row)
             else:
-                host[row, :N] = plan[1:]
-                host[row, N, :2] = plan[N, :2] + self.dt * plan[N, 2:]  # coast one step
-                host[row, N, 2:] = plan[N, 2:]
-                host[row, :, :2] += x0[row, :2] - host[row, 0, :2]
-                host[row, 0] = x0[row]
+                host[row] = _coast(x0[row], N, self.dt)
+        if planned:  # all hosts with a plan at once (the same element-wise arithmetic)
+            plan = np.stack([self.plans[i] for i in hosts[planned].tolist()])  # (P, N+1, 4)
+            shifted = np.empty((len(planned), N + 1, 4))
+            shifted[:, :N] = plan[:, 1:]
+            shifted[:, N, :2] = plan[:, N, :2] + self.dt * plan[:, N, 2:]  # coast one step
+            shifted[:, N, 2:] = plan[:, N, 2:]
+            shifted[:, :, :2] += (x0[planned, :2] - shifted[:, 0, :2])[:, None]
+            shifted[:, 0] = x0[planned]
+            host[planned] = shifted
         return host
 
     def _rows(self, hosts, host, radius, nb):
@@ -293,12 +298,20 @@ class MPCBase(Policy):
         per = self.separate_slack_steps + 1  # slacks per neighbour slot
         own = np.minimum(np.arange(N), self.separate_slack_steps)  # step k-1 -> its slack in the slot
         slack = np.broadcast_to((np.arange(self.max_neighbors)[:, None] * per + own)[:, :, None], step.shape)
+        # every host's used slots gathered at once, then cut into per-host blocks (views)
+        rows_per_slot = N * S
+        G_used = G[valid].reshape(-1, 4)
+        h_used = h[valid].reshape(-1)
+        slot = np.nonzero(valid)[1]
+        step_used = step[slot].reshape(-1)
+        slack_used = slack[slot].reshape(-1)
+        ends = np.cumsum(valid.sum(axis=1)) * rows_per_slot
         batch = []
         for row, i in enumerate(hosts.tolist()):
-            m = valid[row]
+            a, b = (int(ends[row - 1]) if row else 0), int(ends[row])
             cap = None if caps is None or not np.isfinite(caps[row]) else float(caps[row])
-            batch.append(self._pack(x0[row], xref[row], G[row, m].reshape(-1, 4), h[row, m].reshape(-1),
-                                    step[m].reshape(-1), slack[m].reshape(-1), i, cap))  # fmt: skip
+            batch.append(self._pack(x0[row], xref[row], G_used[a:b], h_used[a:b], step_used[a:b],
+                                    slack_used[a:b], i, cap))  # fmt: skip
         return self._solver.solve_batch(batch), valid
 
     def _escape(self, hosts, x0, xref, radius, nb, caps, solutions: list) -> set[int]:
