@@ -96,12 +96,14 @@ def test_selecting_minima_equals_the_stable_sort(shape, k, radius, seed):
     d = rng.choice([0.0, -0.0, 0.25, 0.5, 1.0, 3.0, np.inf], size=shape)
     mixed = rng.random(shape) < 0.5  # continuous distances among the tied ones
     d[mixed] = rng.uniform(0.0, 4.0, shape)[mixed]
-    selected = nearest_from_distances(d, k, radius)
-    limit, sensing.SELECT_MAX = sensing.SELECT_MAX, 0  # force the sort
+    limit, rows = sensing.SELECT_MAX, sensing.SELECT_MIN_ROWS
     try:
+        sensing.SELECT_MAX, sensing.SELECT_MIN_ROWS = 64, 0  # force the minima
+        selected = nearest_from_distances(d, k, radius)
+        sensing.SELECT_MAX = 0  # force the sort
         sorted_ = nearest_from_distances(d, k, radius)
     finally:
-        sensing.SELECT_MAX = limit
+        sensing.SELECT_MAX, sensing.SELECT_MIN_ROWS = limit, rows
     np.testing.assert_array_equal(selected[0], sorted_[0])
     assert np.array_equal(selected[1].view(np.int64), sorted_[1].view(np.int64))
 

@@ -12,8 +12,10 @@ from scipy.spatial import cKDTree
 
 #: Teams up to this many entities use the brute-force path.
 BRUTE_FORCE_MAX = 64
-#: Up to this many neighbour slots are selected by repeated minima, more by a stable sort.
+#: Up to this many neighbour slots are selected by repeated minima, more by a stable sort ...
 SELECT_MAX = 8
+#: ... when there are at least this many rows (observers in all worlds); fewer sort faster.
+SELECT_MIN_ROWS = 64
 
 
 def center_distances(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -160,7 +162,8 @@ def nearest_from_distances(d: np.ndarray, k: int, radius: float = np.inf) -> tup
     k_eff = min(k, d.shape[-1] - 1)
     if k_eff <= 0:
         return np.full((*d.shape[:-1], k), -1, dtype=np.intp), np.full((*d.shape[:-1], k), np.inf)
-    if k_eff > SELECT_MAX or np.isnan(d).any():
+    rows = d.size // d.shape[-1]
+    if k_eff > SELECT_MAX or rows < SELECT_MIN_ROWS or np.isnan(d).any():
         # stable sort on (distance, index): argsort with kind="stable" keeps index order on ties
         order = np.argsort(d, axis=-1, kind="stable")[..., :k_eff]
         dk = np.take_along_axis(d, order, axis=-1)
