@@ -130,11 +130,6 @@ _EYE2 = np.eye(2)
 FALLBACK_STATUSES = ("softened", "brake", "backup", "uncertified")
 
 
-def _clip_box(u: np.ndarray, u_max: float) -> np.ndarray:
-    """``u`` clipped to the input box ``+-u_max`` per axis (``np.clip``'s bits)."""
-    return clip_range(u, -u_max, u_max)
-
-
 def _finite2(u: np.ndarray) -> bool:
     """Both entries of a (2,) vector finite."""
     return math.isfinite(u[0]) and math.isfinite(u[1])
@@ -169,7 +164,7 @@ def project_2d(
         lo[:2] = -u_max
         lo[2:] = h
         u, _f, flag, _info = daqp.solve(_EYE2, -u_prop, g, hi, lo, np.zeros(m + 2, dtype=np.int32))
-        u = _clip_box(np.asarray(u, dtype=float), u_max)
+        u = clip_range(np.asarray(u, dtype=float), -u_max, u_max)
         if flag in (1, 2) and _finite2(u) and (m == 0 or (g @ u - h).min() >= -SOLVED_TOL):
             return u, 0.0, "projected"
         # infeasible (or inaccurate): z = [s (m), u (2)], min 0.5 |u - u_prop|^2 + rho sum s
@@ -182,7 +177,7 @@ def project_2d(
         z, _f, flag, _info = daqp.solve(hess, f, a, hi, lo, np.zeros(2 * m + 2, dtype=np.int32))
         z = np.asarray(z, dtype=float)
         if flag in (1, 2) and np.isfinite(z).all():
-            u = _clip_box(z[m:], u_max)
+            u = clip_range(z[m:], -u_max, u_max)
             return u, float(max(0.0, (h - g @ u).max())), "softened"
     except Exception:  # never raise from inside the solver
         pass
@@ -303,10 +298,10 @@ class VOShield:
             problem = self._input_problem(proposals, infos)
             raise ValueError(problem or f"shield: bad input ({exc!r})") from None
         finite = np.logical_and.reduce(np.isfinite(u_prop), axis=1)
-        brake = _clip_box(-x0[:, 2:] / self.dt, self.u_max)
+        brake = clip_range(-x0[:, 2:] / self.dt, -self.u_max, self.u_max)
         u_prop = np.where(finite[:, None], u_prop, brake)
         in_box = np.logical_and.reduce(np.abs(u_prop) <= self.u_max, axis=1)
-        u_c = _clip_box(u_prop, self.u_max)  # what the env would apply
+        u_c = clip_range(u_prop, -self.u_max, self.u_max)  # what the env would apply
 
         try:
             nb = self.neighbors.step(hosts, x0, [infos[a]["neighbors"] for a in agents])
@@ -415,7 +410,7 @@ class VOShield:
             m = used[row]
             u, s, st = project_2d(g[row, m], h[row, m], u_c[row], self.u_max, self.rho, weight[row, m])
             if st == "brake":
-                u = _clip_box(-x0[row, 2:] / self.dt, self.u_max)
+                u = clip_range(-x0[row, 2:] / self.dt, -self.u_max, self.u_max)
                 s = float((h[row, m] - g[row, m] @ u).max(initial=0.0))
             out[row], slack[row], status[row] = u, max(s, 0.0), st
             qp_s[row] = time.perf_counter() - t

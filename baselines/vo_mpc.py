@@ -305,10 +305,10 @@ class MPCBase(Policy):
         slot = np.nonzero(valid)[1]
         step_used = step[slot].reshape(-1)
         slack_used = slack[slot].reshape(-1)
-        ends = np.cumsum(valid.sum(axis=1)) * rows_per_slot
+        bounds = np.concatenate(([0], np.cumsum(valid.sum(axis=1)) * rows_per_slot)).tolist()
         batch = []
         for row, i in enumerate(hosts.tolist()):
-            a, b = (int(ends[row - 1]) if row else 0), int(ends[row])
+            a, b = bounds[row], bounds[row + 1]
             cap = None if caps is None or not np.isfinite(caps[row]) else float(caps[row])
             batch.append(self._pack(x0[row], xref[row], G_used[a:b], h_used[a:b], step_used[a:b],
                                     slack_used[a:b], i, cap))  # fmt: skip

@@ -36,9 +36,10 @@ import re
 import statistics
 import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from concurrent.futures import ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
+from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -434,6 +435,19 @@ def _time_noise_draws(n_worlds: int, n_agents: int, seconds: float, seed: int) -
     return loops * n_worlds * n, clock() - start, 4 * (k + 2)
 
 
+@contextmanager
+def torch_threads(n: int) -> Iterator[None]:
+    """Run the block with ``n`` torch intra-op threads; the process's setting comes back after."""
+    import torch
+
+    previous = torch.get_num_threads()
+    torch.set_num_threads(n)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(previous)
+
+
 def _time_vmas(scenario: str, n_worlds: int, n_agents: int, seconds: float, seed: int) -> tuple[int, float]:
     """(agent-steps done, seconds) of VMAS's ``scenario`` on the CPU, B worlds of ``n_agents``,
     zero actions, one torch thread (the NumPy env's rows run with one BLAS thread); VMAS resets
@@ -441,12 +455,8 @@ def _time_vmas(scenario: str, n_worlds: int, n_agents: int, seconds: float, seed
     import torch
     import vmas
 
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    try:
+    with torch_threads(1):
         return _step_vmas(vmas, torch, scenario, n_worlds, n_agents, seconds, seed)
-    finally:
-        torch.set_num_threads(threads)
 
 
 def _step_vmas(vmas: Any, torch: Any, scenario: str, n_worlds: int, n_agents: int, seconds: float,
@@ -478,19 +488,6 @@ def _time_ppo(
 ) -> dict[str, Any]:
     """End-to-end SB3 PPO on the ParallelEnv slots (``kind="parallel"``) or the batched ones, with
     ``threads`` torch intra-op threads (the env steps in the same thread between updates)."""
-    import torch
-
-    previous = torch.get_num_threads()
-    torch.set_num_threads(threads)
-    try:
-        return _ppo_run(kind, n_agents, n_worlds, timesteps, seed, threads)
-    finally:
-        torch.set_num_threads(previous)
-
-
-def _ppo_run(
-    kind: str, n_agents: int, n_worlds: int, timesteps: int, seed: int, threads: int
-) -> dict[str, Any]:
     from stable_baselines3.common.logger import Logger
 
     import vo_env
@@ -510,12 +507,13 @@ def _ppo_run(
         batch = vo_env.batched_env("circle", n_worlds, **options)
         venv = BatchedVecEnv(batch, observation_scale(batch.n_neighbors), batch.accel_limit)
     n_steps = max(1, 16384 // venv.num_envs)
-    model = PaddingFreePPO("MlpPolicy", venv, n_steps=n_steps, batch_size=2048, n_epochs=10, seed=seed,
-                           device="cpu")  # fmt: skip
-    model.set_logger(Logger(folder=None, output_formats=[]))  # no SB3-<date> folder in the temp dir
-    start = time.perf_counter()
-    model.learn(total_timesteps=timesteps)
-    seconds = time.perf_counter() - start
+    with torch_threads(threads):  # the network is built and trained with them
+        model = PaddingFreePPO("MlpPolicy", venv, n_steps=n_steps, batch_size=2048, n_epochs=10, seed=seed,
+                               device="cpu")  # fmt: skip
+        model.set_logger(Logger(folder=None, output_formats=[]))  # no SB3-<date> folder in the temp dir
+        start = time.perf_counter()
+        model.learn(total_timesteps=timesteps)
+        seconds = time.perf_counter() - start
     steps = model.num_timesteps
     real = int(venv.real_steps)
     return {"kind": kind, "threads": threads, "worlds": n_worlds, "slots": venv.num_envs, "n_steps": n_steps,
