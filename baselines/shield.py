@@ -221,6 +221,9 @@ class VOShield:
         if s.escape:
             raise ValueError("escape=True is the VO-MPC's (it compares planned trajectories); the shield "
                              "has no plan to compare")  # fmt: skip
+        if s.route:
+            raise ValueError("route=True is the VO-MPC's (it changes the reference a planner tracks); the "
+                             "shield tracks no reference")  # fmt: skip
         self.vo_settings = s
         r = s.resolved()
         self._resolved = r

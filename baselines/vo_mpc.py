@@ -56,6 +56,7 @@ from baselines.vo.constraints import (
 )
 from baselines.vo.escape import choose_escape, escape_candidates, predicted_clearance
 from baselines.vo.neighbors import NeighborPipeline
+from baselines.vo.routing import StaticRouter
 from baselines.vo.settings import VOSettings
 from vo_env.noise import NoiseSpec
 from vo_env.validation import all_finite, integer, positive
@@ -150,6 +151,7 @@ class MPCBase(Policy):
         self.rho = rho
         self._solver = None
         self._solver_key: tuple | None = None
+        self.router: StaticRouter | None = None  # the VO-MPC's ``route`` option
 
     def settings(self) -> dict[str, Any]:
         return {
@@ -207,6 +209,8 @@ class MPCBase(Policy):
                                           self.take_over_softened)  # fmt: skip
         n_entities = env.scenario.n_agents + env.scenario.n_obstacles
         self.neighbors.reset(self.dt, self.noise, self.horizon, n_entities)
+        if self.router is not None:
+            self.router.reset(self.n_agents)
         self.plans: dict[int, np.ndarray] = {}  # agent index -> (N+1, 4) previous nominal plan
         self.inputs: dict[int, np.ndarray] = {}  # agent index -> (N, 2) previous plan's inputs
 
@@ -222,6 +226,10 @@ class MPCBase(Policy):
         radius = np.array([infos[a]["radius"] for a in agents], dtype=float)
         xref = np.stack([_reference_window(infos[a]["reference"], N, self.dt) for a in agents])
         nb = self.neighbors.step(hosts, x0, [infos[a]["neighbors"] for a in agents])
+        if self.router is not None:
+            self.router.observe(hosts, nb.ids, nb.valid, nb.mean[:, :, 0], nb.vel_cov[:, :, 0], nb.radii)
+            goals = np.array([infos[a]["goal"] for a in agents], dtype=float)
+            xref = self.router.windows(hosts, x0, radius, goals, xref, self.dt)
         host = self._host_predictions(hosts, x0)
         self._row_weights = None  # (A, K) set by _rows when it scales the rows
         caps = self._speed_caps(x0, radius, nb)  # (A,) m/s per axis, or None
@@ -253,6 +261,8 @@ class MPCBase(Policy):
                 "neighbors": int(counts[row]),
                 "escape": row in escaped,
             }
+            if self.router is not None:
+                info[a]["routed"] = bool(self.router.routed[i])
         self.last_info = info
         if self.take_over_softened:  # remember who was softened, for the next step
             self.neighbors.remember_softened(hosts, np.array([is_softened(info[a]) for a in agents]))
@@ -394,6 +404,8 @@ class VOMPC(MPCBase):
                          quiet_accel_psd=s.quiet_accel_psd, passive_accel_psd=s.passive_accel_psd,
                          neighbor_lookahead=s.neighbor_lookahead)  # fmt: skip
         self.delta, self.mode = float(s.delta), s.mode
+        if s.route:
+            self.router = StaticRouter(s.route_clearance, stall_time=s.route_stall_time)
         if s.mode == "paper":
             self.name = "vo-mpc-paper"
 

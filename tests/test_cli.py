@@ -13,7 +13,8 @@ from baselines.lab.cli import COMMANDS, main
 
 ROOT = Path(__file__).resolve().parents[1]
 SCRIPTS = {"run": "run", "evaluate": "evaluate", "train": "train", "compare": "compare",
-           "benchmark": "benchmark", "reproduce": "reproduce_paper", "stress": "stress"}  # fmt: skip
+           "benchmark": "benchmark", "reproduce": "reproduce_paper", "stress": "stress",
+           "shortfall": "shortfall"}  # fmt: skip
 
 
 def vo_env(*args: str, cwd: Path) -> subprocess.CompletedProcess:
@@ -32,7 +33,7 @@ def test_help_lists_every_sub_command(tmp_path):
     assert proc.returncode == 0
     listed = re.findall(r"^    (\w+)\s", proc.stdout, flags=re.M)
     assert listed == list(COMMANDS) == ["run", "evaluate", "train", "compare", "reproduce", "benchmark",
-                                        "stress", "scenarios", "migrate"]  # fmt: skip
+                                        "stress", "shortfall", "scenarios", "migrate"]  # fmt: skip
 
 
 @pytest.mark.parametrize("argv", [[], ["teleport"], ["--bogus"]])

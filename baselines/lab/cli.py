@@ -28,6 +28,7 @@ COMMANDS: dict[str, tuple[str, str, str]] = {
     "reproduce": ("reproduce", "the paper's figures, Table II and more scenes (resumable)", "lab"),
     "benchmark": ("benchmark", "speed of the env, the planner and the shield, side by side", "lab"),
     "stress": ("stress", "procedurally drawn scenes x policies x noise levels (resumable)", "lab"),
+    "shortfall": ("shortfall", "why agents miss their goals on stress scenes: slow or stuck", "lab"),
     "scenarios": ("scenarios", "list the built-in scenes and the shipped scenario files", ""),
     "migrate": ("migrate", "upgrade saved experiment cells to the current cell schema", "lab"),
 }

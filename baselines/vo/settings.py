@@ -50,6 +50,7 @@ from baselines.vo.constraints import (
     check_slack_urgency,
 )
 from baselines.vo.escape import ESCAPE_FROM
+from baselines.vo.routing import DEFAULT_CLEARANCE, DEFAULT_STALL_TIME
 from vo_env.noise import NoiseSpec
 from vo_env.validation import choice, integer, number, positive
 
@@ -110,6 +111,14 @@ class VOSettings:
         escape: VO-MPC only: a softened plan is compared with sampled escape manoeuvres by their
             predicted clearance over the horizon and the best is followed
             (:mod:`baselines.vo.escape`).
+        route: VO-MPC only: where the straight way to the goal crosses a static disc (an obstacle
+            tracked as slower than 0.25 m/s at two standard deviations), follow the shortest path around
+            the remembered static discs instead of the environment's reference
+            (:mod:`baselines.vo.routing`); changes the reference only, never a constraint.
+        route_clearance: m, added to r_host + r_disc around the static discs on a route.
+        route_stall_time: s, a blocked agent is routed once it has come closer to its goal by
+            less than 0.1 m/s times this over this long (0: as soon as its way is blocked), and
+            stays routed while blocked.
         escape_from: which predicted touch starts an escape: ``"any"`` neighbour, or only a
             ``"passive"`` one (movers, static discs, agents not known to avoid), whose predicted
             track a re-plan can trust; agents that avoid turn away, so their constant-velocity
@@ -149,6 +158,9 @@ class VOSettings:
     rho: float | None = None
     escape: bool = False
     escape_from: str = "any"
+    route: bool = False
+    route_clearance: float = DEFAULT_CLEARANCE
+    route_stall_time: float = DEFAULT_STALL_TIME
 
     def __post_init__(self) -> None:
         """Check every field (ValueError naming a wrong one); numbers are kept as floats."""
@@ -172,6 +184,9 @@ class VOSettings:
         keep(self, "sight_limit", check_flag("sight_limit", self.sight_limit))
         keep(self, "escape", check_flag("escape", self.escape))
         choice("escape_from", self.escape_from, ESCAPE_FROM)
+        keep(self, "route", check_flag("route", self.route))
+        keep(self, "route_clearance", number("route_clearance", self.route_clearance, minimum=0, unit="m"))
+        keep(self, "route_stall_time", number("route_stall_time", self.route_stall_time, minimum=0, unit="s"))
         keep(self, "slack_urgency", check_slack_urgency(self.slack_urgency))
         keep(self, "urgency_time", number("urgency_time", self.urgency_time, minimum=0, unit="s"))
         if self.barrier is not None:
@@ -240,7 +255,15 @@ class VOSettings:
             "v_max": self.v_max,
             "escape": self.escape,
             "escape_from": self.escape_from,
+            **self._route_record(),
         }
+
+    def _route_record(self) -> dict[str, Any]:
+        """The route fields, recorded only when on (cells saved before routing existed are route-less)."""
+        if not self.route:
+            return {}
+        return {"route": True, "route_clearance": self.route_clearance,
+                "route_stall_time": self.route_stall_time}  # fmt: skip
 
     @classmethod
     def planner(cls) -> VOSettings:
