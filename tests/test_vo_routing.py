@@ -94,7 +94,7 @@ def test_router_takes_confidently_slow_obstacles_only():
     states[0, :4, :2] = [[1.0, 0.0], [2.0, 0.0], [3.0, 0.0], [4.0, 0.0]]
     states[0, 2, 2] = 0.5  # obstacle 3 moves at 0.5 m/s
     vel_cov = np.tile(np.eye(2) * 0.01**2, (1, 5, 1, 1))
-    vel_cov[0, 3] = np.eye(2) * 0.2**2  # obstacle 4: slow estimate, but unsure (sigma 0.2 m/s)
+    vel_cov[0, 3] = np.eye(2) * 0.3**2  # obstacle 4: slow estimate, but unsure (sigma 0.3 m/s)
     radii = np.full((1, 5), 0.2)
     router.observe(np.array([0]), ids, valid, states, vel_cov, radii)
     assert router.discs[0] == {2: (2.0, 0.0, 0.2)}  # agent 1 (at rest) is the VO rows' business

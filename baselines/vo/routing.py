@@ -7,8 +7,8 @@ discs"). The router gives the planner a way around instead. It changes only the 
 planner tracks, never a constraint, so every safety statement of the planner holds as before;
 what it adds is a way out of that deadlock.
 
-Per host and step, the static discs are the obstacles it tracks whose estimated speed plus two
-standard deviations is below ``static_speed`` (:meth:`StaticRouter.observe`; agents, finished
+Per host and step, the static discs are the obstacles it tracks whose estimated speed plus one
+standard deviation is below ``static_speed`` (:meth:`StaticRouter.observe`; agents, finished
 or not, are left to the VO rows). When the straight segment from the host to its goal, or to
 the end of the environment's reference window, passes closer than ``r_host + r_disc +
 block_clearance`` to one of them, the host follows the shortest path to its goal in a
@@ -52,7 +52,9 @@ DEFAULT_BLOCK_CLEARANCE = 0.1
 #: speed over this long (0 s: at once), and stays routed while its straight way stays blocked.
 DEFAULT_STALL_TIME = 1.0
 DEFAULT_STALL_SPEED = 0.1
-#: m/s, an obstacle whose estimated speed plus two standard deviations is below this is static.
+#: m/s, an obstacle whose estimated speed plus one standard deviation is below this is static (the
+#: filters' velocity deviation settles near 0.055 m/s at noise x1 and 0.11 m/s at x4; movers of
+#: the stress family run at 0.3 m/s and more).
 STATIC_SPEED = 0.25
 #: points per disc in the visibility graph.
 DEFAULT_SAMPLES = 16
@@ -156,7 +158,7 @@ class StaticRouter:
 
     Args:
         clearance: m, added to r_host + r_disc around each static disc.
-        static_speed: m/s, an obstacle whose estimated speed plus two standard deviations is
+        static_speed: m/s, an obstacle whose estimated speed plus one standard deviation is
             below this is static.
         samples: points per disc in the visibility graph.
     """
@@ -185,7 +187,7 @@ class StaticRouter:
         """Take the hosts' static discs from this step's neighbour estimates.
 
         A neighbour counts when it is an obstacle (entity id ``>= n_agents``) whose estimated
-        speed plus two standard deviations is below ``static_speed``; a disc seen slow once
+        speed plus one standard deviation is below ``static_speed``; a disc seen slow once
         but not now (out of view, or found moving) is dropped.
 
         Args:
@@ -199,7 +201,7 @@ class StaticRouter:
         if not obstacle.any():
             return
         sigma = np.sqrt(np.clip(np.linalg.eigvalsh(vel_cov)[..., -1], 0.0, None))  # along the worst axis
-        slow = obstacle & (np.hypot(states[..., 2], states[..., 3]) + 2.0 * sigma < self.static_speed)
+        slow = obstacle & (np.hypot(states[..., 2], states[..., 3]) + sigma < self.static_speed)
         for a, k in zip(*np.nonzero(slow), strict=True):
             self.discs[int(hosts[a])][int(ids[a, k])] = (float(states[a, k, 0]), float(states[a, k, 1]),
                                                        float(radii[a, k]))  # fmt: skip

@@ -111,10 +111,10 @@ class VOSettings:
         escape: VO-MPC only: a softened plan is compared with sampled escape manoeuvres by their
             predicted clearance over the horizon and the best is followed
             (:mod:`baselines.vo.escape`).
-        route: VO-MPC only: where the straight way to the goal crosses a static disc (an obstacle
-            tracked as slower than 0.25 m/s at two standard deviations), follow the shortest path around
-            the remembered static discs instead of the environment's reference
-            (:mod:`baselines.vo.routing`); changes the reference only, never a constraint.
+        route: VO-MPC only: an agent stalled where the straight way to its goal crosses a static
+            disc (an obstacle tracked as slower than 0.25 m/s by one standard deviation) follows
+            the shortest path around the static discs in view instead of the environment's
+            reference (:mod:`baselines.vo.routing`); changes the reference only, never a row.
         route_clearance: m, added to r_host + r_disc around the static discs on a route.
         route_stall_time: s, a blocked agent is routed once it has come closer to its goal by
             less than 0.1 m/s times this over this long (0: as soon as its way is blocked), and
