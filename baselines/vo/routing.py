@@ -157,10 +157,13 @@ class StaticRouter:
     """Per-host static discs and the routed reference windows of a team.
 
     Args:
-        clearance: m, added to r_host + r_disc around each static disc.
+        clearance: m, added to r_host + r_disc around each static disc on a route.
+        block_clearance: m, the same in the test of whether the straight way is blocked.
         static_speed: m/s, an obstacle whose estimated speed plus one standard deviation is
             below this is static.
         samples: points per disc in the visibility graph.
+        stall_time, stall_speed: s and m/s; a blocked host is routed once it has come less than
+            ``stall_speed x stall_time`` closer to its goal over ``stall_time`` (0 s: at once).
     """
 
     def __init__(self, clearance: float = DEFAULT_CLEARANCE, block_clearance: float = DEFAULT_BLOCK_CLEARANCE,
@@ -219,13 +222,13 @@ class StaticRouter:
         horizon = reference.shape[1] - 1
         window = max(1, round(self.stall_time / dt))  # steps over which progress is measured
         for row, i in enumerate(hosts.tolist()):
-            memory = self.discs[i]
+            seen = self.discs[i]
             was_routed, self.routed[i] = self.routed[i], False
-            if not memory:
+            if not seen:
                 self.stalled[i] = 0
                 continue
-            keys = tuple(sorted(memory))
-            disc = np.array([memory[k] for k in keys])
+            keys = tuple(sorted(seen))
+            disc = np.array([seen[k] for k in keys])
             centres = disc[:, :2]
             radii = disc[:, 2] + radius[row] + self.clearance
             p = x0[row, :2]
