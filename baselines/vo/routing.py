@@ -203,9 +203,10 @@ class StaticRouter:
         obstacle = valid & (ids >= self.n_agents)
         if not obstacle.any():
             return
-        sigma = np.sqrt(np.clip(np.linalg.eigvalsh(vel_cov)[..., -1], 0.0, None))  # along the worst axis
-        slow = obstacle & (np.hypot(states[..., 2], states[..., 3]) + sigma < self.static_speed)
-        for a, k in zip(*np.nonzero(slow), strict=True):
+        rows, slots = np.nonzero(obstacle)
+        sigma = np.sqrt(np.clip(np.linalg.eigvalsh(vel_cov[rows, slots])[:, -1], 0.0, None))  # the worst axis
+        slow = np.hypot(states[rows, slots, 2], states[rows, slots, 3]) + sigma < self.static_speed
+        for a, k in zip(rows[slow].tolist(), slots[slow].tolist(), strict=True):
             self.discs[int(hosts[a])][int(ids[a, k])] = (float(states[a, k, 0]), float(states[a, k, 1]),
                                                        float(radii[a, k]))  # fmt: skip
 

@@ -27,13 +27,7 @@ from tqdm.auto import tqdm
 import vo_env
 from baselines.lab.episodes import run_episode
 from baselines.lab.registry import make_policy
-
-
-def option(text: str) -> tuple[str, object]:
-    key, _, value = text.partition("=")
-    if not key or not value:
-        raise argparse.ArgumentTypeError(f"expected KEY=VALUE, got {text!r}")
-    return key, json.loads(value) if value not in ("true", "false") else value == "true"
+from vo_env import validation as check
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -41,15 +35,27 @@ def main(argv: list[str] | None = None) -> int:
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     parser.add_argument("--policy", default="vo-mpc")
-    parser.add_argument("--option", type=option, action="append", default=[], help="KEY=VALUE, repeatable")
-    parser.add_argument("--seeds", type=int, nargs=2, default=(0, 200), metavar=("FIRST", "STOP"))
-    parser.add_argument("--noise", type=float, default=1.0)
-    parser.add_argument("--factor", type=int, default=3, help="the longer step limit, x the scene's")
+    parser.add_argument("--option", action="append", default=[], metavar="KEY=VALUE",
+                        help="a policy option (repeatable), value parsed as JSON if it parses")  # fmt: skip
+    parser.add_argument(
+        "--seeds", type=check.cli_int(0), nargs=2, default=(0, 200), metavar=("FIRST", "STOP")
+    )
+    parser.add_argument("--noise", type=check.cli_float(0.0, check.MAX_NOISE_SCALE), default=1.0)
+    parser.add_argument(
+        "--factor", type=check.cli_int(2, 100), default=3, help="the longer step limit, x the scene's"
+    )
     parser.add_argument("--out", type=Path, required=True)
     args = parser.parse_args(argv)
-    if args.factor < 2:
-        parser.error("--factor must be at least 2")
-    policy = make_policy(args.policy, **dict(args.option))
+    options = {}
+    for item in args.option:
+        key, sep, value = item.partition("=")
+        if not sep or not key:
+            parser.error(f"--option expects KEY=VALUE, got {item!r}")
+        options[key] = check.option_value(value)
+    try:
+        policy = make_policy(args.policy, **options)
+    except ValueError as exc:
+        parser.error(str(exc))
     done = set()
     if args.out.exists():
         done = {json.loads(line)["seed"] for line in args.out.read_text().splitlines() if line.strip()}
