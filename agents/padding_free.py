@@ -13,6 +13,7 @@ each step; an env without one counts every slot as real (plain PPO).
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Generator
 from typing import Any
 
@@ -79,7 +80,12 @@ class PaddingFreePPO(PPO):
 
     def __init__(self, *args: Any, **kwargs: Any) -> None:
         kwargs.setdefault("rollout_buffer_class", RealTransitionBuffer)
-        super().__init__(*args, **kwargs)
+        with warnings.catch_warnings():
+            # SB3 warns when n_steps * n_envs is not a multiple of batch_size; the minibatches here
+            # are cut from the real transitions, whose count changes every rollout, so the rollout
+            # size says nothing about the last minibatch
+            warnings.filterwarnings("ignore", "You have specified a mini-batch size", UserWarning)
+            super().__init__(*args, **kwargs)
 
     def _setup_model(self) -> None:
         super()._setup_model()

@@ -199,7 +199,7 @@ def test_sweep_benchmark_json(sweep_result):
 @pytest.fixture(scope="module")
 def batched_result(tmp_path_factory) -> dict:
     command = ("batched --n-agents 3 --worlds 1 4 --vmas-worlds 2 --seconds 0.05 --train-timesteps 96 "
-               "--train-worlds 2 --torch-threads 1 2")  # fmt: skip
+               "--train-worlds 2 --torch-threads 1 2 --train-net-arch 8")  # fmt: skip
     return run_bench(tmp_path_factory, command, "| BatchedEnv | 4 |")
 
 
@@ -220,7 +220,7 @@ def test_batched_benchmark_json(batched_result):
     runs = batched_result["training"]
     assert [(r["kind"], r["threads"]) for r in runs] == [("parallel", 1), ("batched", 1), ("parallel", 2),
                                                          ("batched", 2)]  # fmt: skip
-    assert all(r["slots"] == 6 for r in runs)
+    assert all(r["slots"] == 6 and r["net_arch"] == [8] for r in runs)
     assert all(0 < r["real_steps"] <= r["slot_steps"] for r in runs if r["kind"] == "batched")
     assert_met_or_not(batched_result)
 

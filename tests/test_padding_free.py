@@ -106,3 +106,13 @@ def test_saved_model_loads_as_plain_ppo(tmp_path):
     obs = venv.reset()
     np.testing.assert_array_equal(loaded.predict(obs, deterministic=True)[0],
                                   model.predict(obs, deterministic=True)[0])  # fmt: skip
+
+
+def test_no_warning_about_the_rollout_size(recwarn):
+    """SB3's 'rollout size not a multiple of batch_size' warning does not apply to real-only
+    minibatches and is not shown; plain PPO still shows it (the filter is local)."""
+    venv = _batched_with_padding()
+    PaddingFreePPO("MlpPolicy", venv, n_steps=7, batch_size=16, n_epochs=1, seed=0, device="cpu")
+    assert not [w for w in recwarn if "mini-batch size" in str(w.message)]
+    with pytest.warns(UserWarning, match="mini-batch size"):
+        PPO("MlpPolicy", venv, n_steps=7, batch_size=16, n_epochs=1, seed=0, device="cpu")

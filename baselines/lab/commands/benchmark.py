@@ -484,10 +484,12 @@ def vmas_version() -> str | None:
 
 
 def _time_ppo(
-    kind: str, n_agents: int, n_worlds: int, timesteps: int, seed: int, threads: int = 1
-) -> dict[str, Any]:
+    kind: str, n_agents: int, n_worlds: int, timesteps: int, seed: int, threads: int = 1,
+    net_arch: tuple[int, ...] = (64, 64),
+) -> dict[str, Any]:  # fmt: skip
     """End-to-end SB3 PPO on the ParallelEnv slots (``kind="parallel"``) or the batched ones, with
-    ``threads`` torch intra-op threads (the env steps in the same thread between updates)."""
+    ``threads`` torch intra-op threads (the env steps in the same thread between updates), tanh
+    hidden layers of sizes ``net_arch`` (actor and critic each)."""
     from stable_baselines3.common.logger import Logger
 
     import vo_env
@@ -508,15 +510,18 @@ def _time_ppo(
         venv = BatchedVecEnv(batch, observation_scale(batch.n_neighbors), batch.accel_limit)
     n_steps = max(1, 16384 // venv.num_envs)
     with torch_threads(threads):  # the network is built and trained with them
+        arch = list(net_arch)
+        policy_kwargs = {"net_arch": {"pi": arch, "vf": arch}}
         model = PaddingFreePPO("MlpPolicy", venv, n_steps=n_steps, batch_size=2048, n_epochs=10, seed=seed,
-                               device="cpu")  # fmt: skip
+                               device="cpu", policy_kwargs=policy_kwargs)  # fmt: skip
         model.set_logger(Logger(folder=None, output_formats=[]))  # no SB3-<date> folder in the temp dir
         start = time.perf_counter()
         model.learn(total_timesteps=timesteps)
         seconds = time.perf_counter() - start
     steps = model.num_timesteps
     real = int(venv.real_steps)
-    return {"kind": kind, "threads": threads, "worlds": n_worlds, "slots": venv.num_envs, "n_steps": n_steps,
+    return {"kind": kind, "threads": threads, "net_arch": arch,
+            "worlds": n_worlds, "slots": venv.num_envs, "n_steps": n_steps,
             "seconds": seconds, "slot_steps": steps, "real_steps": real, "slot_steps_per_s": steps / seconds,
             "real_steps_per_s": None if real is None else real / seconds}  # fmt: skip
 
@@ -554,6 +559,14 @@ def _time_ppo(
         nargs="+",
         default=[1],
         help="torch intra-op threads of the PPO runs (one pair of runs per value, e.g. 1 2)",
+    ),
+    arg(
+        "--train-net-arch",
+        type=check.cli_int(1, 4096),
+        nargs="+",
+        default=[64, 64],
+        help="hidden layer sizes of the PPO runs' actor and critic (SB3's MlpPolicy default; train.py's "
+        "is 128 128)",
     ),
     arg("--seed", type=check.cli_int(0), default=0),
 )
@@ -603,9 +616,10 @@ def batched_benchmark(args: argparse.Namespace) -> BenchResult:
                                    f"{ratio:.1f}x", ratio >= VMAS_TARGET_RATIO))  # fmt: skip
     training = []
     if args.train_timesteps:
+        arch = tuple(args.train_net_arch)
         for threads in args.torch_threads:
             for kind in ("parallel", "batched"):
-                run = _time_ppo(kind, n, args.train_worlds, args.train_timesteps, args.seed, threads)
+                run = _time_ppo(kind, n, args.train_worlds, args.train_timesteps, args.seed, threads, arch)
                 training.append(run)
                 rate = run["slot_steps_per_s"]
                 print(f"  PPO on {kind}, {threads} torch thread(s): {rate:,.0f} slot-steps/s",
@@ -634,7 +648,9 @@ def batched_benchmark(args: argparse.Namespace) -> BenchResult:
             else "VMAS is not installed (the bench extra has it), so it is not timed here."
         ),
         "PPO: SB3 PPO with minibatches of real transitions only (agents.padding_free, as train.py), "
-        "MlpPolicy, batch 2048, 10 epochs, rollouts of about 16,384 slot-steps, "
+        f"MlpPolicy with tanh hidden layers {' x '.join(map(str, args.train_net_arch))} (actor and critic "
+        "each; train.py's default is 128 x 128), "
+        "batch 2048, 10 epochs, rollouts of about 16,384 slot-steps, "
         f"{' or '.join(map(str, args.torch_threads))} torch thread(s), "
         f"{args.train_worlds} worlds (ParallelEnvs behind MultiAgentVecEnv, or one BatchedEnv "
         "behind BatchedVecEnv), terminate_on_goal=False and on_collision='terminate' (train.py "
@@ -644,6 +660,7 @@ def batched_benchmark(args: argparse.Namespace) -> BenchResult:
     ]
     config = {key: getattr(args, key) for key in ("n_agents", "worlds", "seconds", "vmas_worlds",
                                                   "train_timesteps", "train_worlds", "torch_threads",
+                                                  "train_net_arch",
                                                   "seed")}  # fmt: skip
     data = {"config": config, "rows": rows, "training": training, "targets": targets}
     return BenchResult(data, "\n".join(lines), notes)
