@@ -415,6 +415,19 @@ def test_goal_plus_shield_avoids_the_collisions_of_goal_tracking():
             assert 0 < row["intervention_rate"] < 1
 
 
+def test_base_options_reach_the_policy_behind_the_shield():
+    """``base.X`` options go to the inner policy, the rest to the shield; both named on error."""
+    routed = make_policy("vo-mpc+certified", **{"base.route": True, "delta": 0.05})
+    assert routed.policy.settings()["route"] is True
+    assert "route" not in make_policy("vo-mpc+certified").policy.settings()
+    assert routed.shield.settings()["delta"] == 0.05 and routed.policy.settings()["delta"] != 0.05
+    assert routed.settings()["policy"] == make_policy("vo-mpc", route=True).settings()
+    with pytest.raises(ValueError, match=r"policy 'goal\+shield': bad option.*bogus"):
+        make_policy("goal+shield", **{"base.bogus": 1})
+    with pytest.raises(ValueError, match="takes no options"):
+        make_policy("ppo+shield:models/ppo_circle6.zip", **{"base.route": True})
+
+
 def test_shielded_policy_merges_the_inner_policy_telemetry():
     class Inner(Policy):
         name = "inner"

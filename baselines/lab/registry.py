@@ -11,7 +11,8 @@ orca                ORCA (pyrvo / RVO2)
 random              uniform accelerations in the action box, seeded (attacks a shield)
 charge              full acceleration toward the nearest measured neighbour (attacks a shield)
 NAME+shield         any policy above behind the VO safety shield (e.g. ``goal+shield``,
-                    ``charge+shield``); options go to the shield
+                    ``charge+shield``); options go to the shield, ``base.X`` ones to the
+                    policy behind it (``vo-mpc+certified`` with ``base.route=true``)
 NAME+certified      the same behind the certified shield (backup plans; ``random+certified``)
 ppo:PATH            a saved Stable-Baselines3 model (a pickle: see below)
 ppo+shield:PATH     the same behind the shield
@@ -75,7 +76,7 @@ def _shielded(inner: Policy, suffix: str = "+shield", **kw) -> Policy:
 def _ppo(path: str, suffix: str | None, **kw) -> Policy:
     from agents.sb3_policy import SB3Policy
 
-    if kw and not suffix:
+    if (kw and not suffix) or any(k.startswith(BASE_PREFIX) for k in kw):
         raise ValueError(f"takes no options (ppo+shield: takes the shield's), got {', '.join(sorted(kw))}")
     policy = SB3Policy(path)
     return _shielded(policy, suffix, **kw) if suffix else policy
@@ -104,6 +105,8 @@ POLICIES: dict[str, Callable[..., Policy]] = {
     "charge": _charge,
 }
 SHIELD_SUFFIX = "+shield"
+#: Options of a shielded policy that start with this go to the policy behind the shield.
+BASE_PREFIX = "base."
 CERTIFIED_SUFFIX = "+certified"
 _SUFFIXES = (SHIELD_SUFFIX, CERTIFIED_SUFFIX)
 
@@ -143,7 +146,9 @@ def make_policy(name: str, **options: Any) -> Policy:
         if path is not None:
             return _ppo(path, suffix, **options)
         if suffix:
-            return _shielded(POLICIES[base](), suffix, **options)
+            inner = {k.removeprefix(BASE_PREFIX): v for k, v in options.items() if k.startswith(BASE_PREFIX)}
+            outer = {k: v for k, v in options.items() if not k.startswith(BASE_PREFIX)}
+            return _shielded(POLICIES[base](**inner), suffix, **outer)
         return POLICIES[name](**options)
     except ImportError as exc:
         raise ValueError(f"policy {name!r} is not available here: {exc}") from None
