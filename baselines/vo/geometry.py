@@ -36,6 +36,7 @@ __all__ = [
     "choose_side",
     "clip_range",
     "closest_approach",
+    "closest_approach_time",
     "collision_cone",
     "in_cone",
     "kappa",
@@ -219,6 +220,21 @@ def time_to_collision(v_ij: ArrayLike, p_ij: ArrayLike, r: ArrayLike) -> FloatAr
     return np.where(overlap, 0.0, np.where(hit, root, np.inf))
 
 
+def closest_approach_time(p_ij: ArrayLike, v_ij: ArrayLike, horizon: ArrayLike = np.inf) -> FloatArray:
+    """The ``t`` in ``[0, horizon]`` (s) that minimises ``|p_ij - t v_ij|``, (...) s.
+
+    ``p_ij`` (..., 2) m, ``v_ij`` (..., 2) m/s; zero relative velocity gives 0. With ``v_ij`` a
+    segment's direction and ``horizon = 1`` it is where a point projects onto the segment.
+    """
+    p = _as_vec(p_ij, "p_ij")
+    v = _as_vec(v_ij, "v_ij")
+    h = np.asarray(horizon, dtype=float)
+    if not np.all(h >= 0.0):  # also NaN
+        raise ValueError(f"horizon must be >= 0 s, got {horizon!r}")
+    vv = _dot(v, v)
+    return np.clip(_dot(p, v) / np.where(vv > 0.0, vv, 1.0), 0.0, h)
+
+
 def closest_approach(p_ij: ArrayLike, v_ij: ArrayLike, horizon: ArrayLike = np.inf) -> FloatArray:
     """Smallest centre distance ``min |p_ij - t v_ij|`` over ``0 <= t <= horizon`` (s), (...) m.
 
@@ -227,11 +243,7 @@ def closest_approach(p_ij: ArrayLike, v_ij: ArrayLike, horizon: ArrayLike = np.i
     """
     p = _as_vec(p_ij, "p_ij")
     v = _as_vec(v_ij, "v_ij")
-    h = np.asarray(horizon, dtype=float)
-    if not np.all(h >= 0.0):  # also NaN
-        raise ValueError(f"horizon must be >= 0 s, got {horizon!r}")
-    vv = _dot(v, v)
-    t = np.clip(_dot(p, v) / np.where(vv > 0.0, vv, 1.0), 0.0, h)
+    t = closest_approach_time(p, v, horizon)
     gap = p - t[..., None] * v
     return np.hypot(gap[..., 0], gap[..., 1])
 

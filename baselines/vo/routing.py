@@ -31,7 +31,7 @@ import math
 
 import numpy as np
 
-from baselines.vo.geometry import closest_approach
+from baselines.vo.geometry import closest_approach, closest_approach_time
 
 __all__ = [
     "DEFAULT_CLEARANCE",
@@ -62,6 +62,11 @@ DEFAULT_SAMPLES = 16
 _INSIDE = 0.999
 
 
+def _just_inside(radii: np.ndarray, point: np.ndarray, centres: np.ndarray) -> np.ndarray:
+    """``radii`` (m,) with each disc that holds ``point`` (2,) shrunk to just inside it, m."""
+    return np.minimum(radii, _INSIDE * np.hypot(*(point - centres).T))
+
+
 def segments_clear(a: np.ndarray, b: np.ndarray, centres: np.ndarray, radii: np.ndarray) -> np.ndarray:
     """(S,) bool: whether each segment ``a[s] -> b[s]`` (S, 2), m, keeps at least ``radii`` (m,)
     from every centre (m, 2)."""
@@ -87,8 +92,7 @@ def shortest_route(
     centres = np.asarray(centres, dtype=float).reshape(-1, 2)
     radii = np.asarray(radii, dtype=float).reshape(-1)
     # an edge at the start (the goal) may pass a disc that holds that point just inside it
-    from_start = np.minimum(radii, _INSIDE * np.hypot(*(start - centres).T))
-    to_goal = np.minimum(radii, _INSIDE * np.hypot(*(goal - centres).T))
+    from_start, to_goal = _just_inside(radii, start, centres), _just_inside(radii, goal, centres)
     if segments_clear(start[None], goal[None], centres, np.minimum(from_start, to_goal))[0]:
         return np.stack([start, goal])
     angles = 2.0 * math.pi * np.arange(samples) / samples
@@ -236,7 +240,7 @@ class StaticRouter:
             ends = np.stack([goals[row], reference[row, -1, :2]])
             shrunk = disc[:, 2] + radius[row] + self.block_clearance
             for q in (p, *ends):  # a disc holding the host or an end passes just inside it
-                shrunk = np.minimum(shrunk, _INSIDE * np.hypot(*(q - centres).T))
+                shrunk = _just_inside(shrunk, q, centres)
             if segments_clear(np.stack([p, p]), ends, centres, shrunk).all():
                 self.stalled[i] = 0
                 continue
@@ -289,11 +293,8 @@ _OFF_ROUTE = 0.3
 def _from_nearest(path: np.ndarray, p: np.ndarray) -> np.ndarray | None:
     """``path`` from the point nearest ``p`` on it (``p`` itself first); None if ``p`` is farther
     than ``_OFF_ROUTE`` from it."""
-    a, b = path[:-1], path[1:]
-    d = b - a
-    dd = np.einsum("ij,ij->i", d, d)
-    t = np.clip(np.einsum("ij,ij->i", p - a, d) / np.where(dd > 0.0, dd, 1.0), 0.0, 1.0)
-    foot = a + t[:, None] * d
+    a, d = path[:-1], np.diff(path, axis=0)
+    foot = a + closest_approach_time(p - a, d, 1.0)[:, None] * d
     dist = np.hypot(*(foot - p).T)
     k = int(np.argmin(dist))
     if dist[k] > _OFF_ROUTE:
