@@ -366,9 +366,11 @@ class VOMPC(MPCBase):
     reaches; with ``sight_limit`` it also holds every agent to the speed that stops it within
     its sensing radius. When the rows cannot all be met, a neighbour's slack costs more the
     nearer it is in distance or in time to collision (``slack_urgency``, ``urgency_time``). With
-    ``escape`` (off by default) a softened plan predicted to touch a neighbour is planned again
-    around an escape manoeuvre (:mod:`baselines.vo.escape`). The evidence behind each default:
-    docs/results.md s.12 and s.14.
+    ``route`` (on by default) an agent stalled at static discs follows the shortest path around
+    them (:mod:`baselines.vo.routing`). With ``escape`` (off by default) a softened plan
+    predicted to touch a neighbour is planned again around an escape manoeuvre
+    (:mod:`baselines.vo.escape`). The evidence behind each default: docs/results.md s.12 and
+    s.14.
     """
 
     name = "vo-mpc"

@@ -417,11 +417,11 @@ def test_goal_plus_shield_avoids_the_collisions_of_goal_tracking():
 
 def test_base_options_reach_the_policy_behind_the_shield():
     """``base.X`` options go to the inner policy, the rest to the shield; both named on error."""
-    routed = make_policy("vo-mpc+certified", **{"base.route": True, "delta": 0.05})
-    assert routed.policy.settings()["route"] is True
-    assert "route" not in make_policy("vo-mpc+certified").policy.settings()
-    assert routed.shield.settings()["delta"] == 0.05 and routed.policy.settings()["delta"] != 0.05
-    assert routed.settings()["policy"] == make_policy("vo-mpc", route=True).settings()
+    unrouted = make_policy("vo-mpc+certified", **{"base.route": False, "delta": 0.05})
+    assert "route" not in unrouted.policy.settings()
+    assert make_policy("vo-mpc+certified").policy.settings()["route"] is True
+    assert unrouted.shield.settings()["delta"] == 0.05 and unrouted.policy.settings()["delta"] != 0.05
+    assert unrouted.settings()["policy"] == make_policy("vo-mpc", route=False).settings()
     with pytest.raises(ValueError, match=r"policy 'goal\+shield': bad option.*bogus"):
         make_policy("goal+shield", **{"base.bogus": 1})
     with pytest.raises(ValueError, match="takes no options"):

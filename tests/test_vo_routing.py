@@ -174,8 +174,8 @@ WALL = vo_env.Scenario(
 @pytest.mark.parametrize("seed", [0, 1])
 def test_vo_mpc_stuck_at_a_wall_gets_home_with_a_route(seed):
     env = vo_env.parallel_env(WALL, noise_scale=1.0)
-    plain = run_episode(env, VOMPC(), seed)
-    routed = run_episode(env, VOMPC(route=True), seed)
+    plain = run_episode(env, VOMPC(route=False), seed)
+    routed = run_episode(env, VOMPC(), seed)  # routes are the VO-MPC's default
     assert plain["agents_at_goal"] == 0 and plain["steps"] == 300  # stopped at the wall to the step limit
     assert routed["agents_at_goal"] == 1 and routed["collisions"] == 0
 
@@ -183,7 +183,7 @@ def test_vo_mpc_stuck_at_a_wall_gets_home_with_a_route(seed):
 def test_route_leaves_scenes_without_static_discs_alone():
     env = vo_env.parallel_env("paper4", noise_scale=1.0)
     actions = []
-    for policy in (VOMPC(), VOMPC(route=True)):
+    for policy in (VOMPC(route=False), VOMPC()):
         obs, infos = env.reset(seed=3)
         policy.reset(env, seed=3)
         run = []
@@ -198,16 +198,17 @@ def test_route_leaves_scenes_without_static_discs_alone():
 
 
 def test_route_is_recorded_only_when_on():
-    assert "route" not in VOMPC().settings()
-    assert VOMPC(route=True).settings()["route"] is True
+    """Off, the record is the one of the planner before routes (so its stored cells keep their keys)."""
+    assert "route" not in VOMPC(route=False).settings()
+    assert VOMPC().settings()["route"] is True
 
 
 def test_stress_scene_where_an_agent_stalls_at_the_static_discs():
     # tuning seed 102 (4 agents crossing, 2 movers, 4 static discs): without a route one agent
     # stops at the discs for good (also with a 3x longer step limit); with it every agent is home
     env = vo_env.parallel_env("stress", noise_scale=1.0)
-    plain = run_episode(env, VOMPC(), 102)
-    routed = run_episode(env, VOMPC(route=True), 102)
+    plain = run_episode(env, VOMPC(route=False), 102)
+    routed = run_episode(env, VOMPC(), 102)
     assert plain["n_agents"] == 4 and plain["agents_at_goal"] == 3
     assert routed["agents_at_goal"] == 4 and routed["collisions"] == 0
 
@@ -216,11 +217,13 @@ def test_shortfall_tells_a_deadlock_from_slow_progress(tmp_path, capsys):
     from baselines.lab.commands import shortfall as module
 
     out = tmp_path / "shortfall.jsonl"
-    assert module.main(["--seeds", "102", "103", "--out", str(out)]) == 0
+    args = ["--option", "route=false", "--seeds", "102", "103", "--out", str(out)]
+    assert module.main(args) == 0
     (row,) = [json.loads(line) for line in out.read_text().splitlines()]
-    # the agent that stalls at the discs of seed 102 is still 6 m out with a 3x longer step limit
+    # without routes, the agent that stalls at the discs of seed 102 is still 6 m out with a 3x
+    # longer step limit
     assert row["n"] == 4 and row["home"] == 3 and row["home_longer"] == 3
     assert row["not_home_distance"][0] > 5.0
     assert "of the 1 others, 0 get every agent home" in capsys.readouterr().out
-    assert module.main(["--seeds", "102", "103", "--out", str(out)]) == 0  # resumes: nothing to do
+    assert module.main(args) == 0  # resumes: nothing to do
     assert len(out.read_text().splitlines()) == 1

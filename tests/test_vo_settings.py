@@ -16,7 +16,8 @@ def test_presets_differ_where_the_planner_and_the_shield_differ():
     planner, shield = VOSettings.planner(), VOSettings.shield()
     differ = {f for f in FIELD_NAMES if getattr(planner, f) != getattr(shield, f)}
     assert differ == {"horizon", "time_horizon", "passive_position_delta", "neighbor_lookahead",
-                      "take_over_softened", "braking_share", "urgency_time", "barrier", "rho"}  # fmt: skip
+                      "take_over_softened", "braking_share", "urgency_time", "barrier", "rho",
+                      "route"}  # fmt: skip
     assert (shield.horizon, shield.braking_share, shield.barrier) == (1, SHIELD_BRAKING_SHARE, None)
     assert VOShield().settings()["time_horizon"] == SHIELD_TIME_HORIZON
 

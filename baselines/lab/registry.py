@@ -12,7 +12,7 @@ random              uniform accelerations in the action box, seeded (attacks a s
 charge              full acceleration toward the nearest measured neighbour (attacks a shield)
 NAME+shield         any policy above behind the VO safety shield (e.g. ``goal+shield``,
                     ``charge+shield``); options go to the shield, ``base.X`` ones to the
-                    policy behind it (``vo-mpc+certified`` with ``base.route=true``)
+                    policy behind it (``vo-mpc+certified`` with ``base.route=false``)
 NAME+certified      the same behind the certified shield (backup plans; ``random+certified``)
 ppo:PATH            a saved Stable-Baselines3 model (a pickle: see below)
 ppo+shield:PATH     the same behind the shield

@@ -7,7 +7,7 @@ the planner and the shield differ only in their presets and in their own cost:
 ==============  ===========================================================================
 preset          for
 ==============  ===========================================================================
-``planner()``   :class:`~baselines.vo_mpc.VOMPC` (``vo-mpc``): 25 steps, reciprocal, capped
+``planner()``   :class:`~baselines.vo_mpc.VOMPC` (``vo-mpc``): 25 steps, reciprocal, capped, routed
 ``shield()``    :class:`~baselines.shield.VOShield`: one step, the barrier, full take-over
 ``paper()``     the paper's Problem 2 as published (``vo-mpc-paper``)
 ==============  ===========================================================================
@@ -267,8 +267,8 @@ class VOSettings:
 
     @classmethod
     def planner(cls) -> VOSettings:
-        """The VO-MPC's defaults (``vo-mpc``)."""
-        return cls()
+        """The VO-MPC's defaults (``vo-mpc``): the shared defaults, with routes around static discs."""
+        return cls(route=True)
 
     @classmethod
     def shield(cls) -> VOSettings:

@@ -7,7 +7,7 @@ still not home are stuck. One JSON line per seed, appended to ``--out`` (a rerun
 already there, so an interrupted run resumes):
 
     vo-env shortfall --policy vo-mpc --seeds 0 200 --out runs/shortfall.jsonl
-    vo-env shortfall --policy vo-mpc --option route=true --seeds 0 200 --out runs/route.jsonl
+    vo-env shortfall --policy vo-mpc --option route=false --seeds 0 200 --out runs/no-route.jsonl
 
 Fields: ``seed``, ``scenario``, ``n`` agents, ``home`` at the limit, ``collided``, ``limit``
 (steps), ``T`` (s, the reference duration); where some agent is not home also
