@@ -213,6 +213,15 @@ def test_parse_policies_reads_options_and_refuses_unknown_names():
         stress_cmd.parse_policies("orca[radius_margin]")
 
 
+def test_tables_name_a_policy_as_policies_spells_it():
+    """The report's policy column is an entry ``--policies`` reads back to the same options."""
+    options = {"escape": True, "escape_from": "with_passive", "radius_margin": 0.1, "x": None}
+    entry = stress_cmd.policy_entry("vo-mpc", options)
+    assert entry == "vo-mpc[escape=true,escape_from=with_passive,radius_margin=0.1,x=null]"
+    assert stress_cmd.parse_policies(entry) == [("vo-mpc", options)]
+    assert stress_cmd.policy_entry("vo-mpc+certified", {}) == "vo-mpc+certified"
+
+
 def test_stress_command_writes_tables_and_replayable_failures(tmp_path, capsys):
     out = tmp_path / "stress"
     argv = ["--policies", "goal,goal+shield", "--scenes", "3", "--seed", "5", "--difficulty", "0.1",

@@ -223,8 +223,7 @@ def tradeoff_figures(summaries: list[tuple[Cell, dict]], out: Path) -> list[str]
         for cell, s in summaries:
             if cell.spec.env_options["noise_scale"] == noise and s["scenes"]:
                 kind, sep, path = cell.spec.policy.partition(":")  # a model file shows as its stem
-                name = kind + (f":{Path(path).stem}" if sep else "")
-                name += "".join(f" {k}={v}" for k, v in cell.spec.policy_options.items())
+                name = policy_entry(kind + (f":{Path(path).stem}" if sep else ""), cell.spec.policy_options)
                 points[name] = (1.0 - s["collision_free"], s["goal_rate"], s["ms_per_agent_step"])
         if points:
             name = f"tradeoff_noise{noise:g}.png"
@@ -294,10 +293,20 @@ def cause_table(found: list[tuple[Cell, list[Onset]]]) -> list[str]:
     return [*lines, ""]
 
 
+def policy_entry(policy: str, options: dict[str, Any]) -> str:
+    """One ``--policies`` entry, ``NAME[key=value,...]``, that :func:`parse_policies` reads back."""
+    if not options:
+        return policy
+    return f"{policy}[{','.join(f'{k}={_option_text(v)}' for k, v in options.items())}]"
+
+
+def _option_text(value: Any) -> str:
+    return value if isinstance(value, str) else json.dumps(value)  # true, 0.1, null as typed
+
+
 def _policy_label(cell: Cell) -> str:
-    """The policy and its options, as the tables name it (in backticks)."""
-    options = f" {cell.spec.policy_options}" if cell.spec.policy_options else ""
-    return f"`{cell.spec.policy}{options}`"
+    """The policy and its options as ``--policies`` spells them (in backticks), for the tables."""
+    return f"`{policy_entry(cell.spec.policy, cell.spec.policy_options)}`"
 
 
 def _slug(text: str) -> str:
