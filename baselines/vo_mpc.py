@@ -422,7 +422,8 @@ class VOMPC(MPCBase):
 
     def _escape(self, hosts, x0, xref, radius, nb, caps, solutions):
         """With ``escape``: a usable softened plan predicted to touch a neighbour within the horizon
-        (with ``escape_from="passive"``: a neighbour that does not avoid) is planned again, its rows
+        (``escape_from="passive"``: a neighbour that does not avoid; ``"with_passive"``: any, by a
+        host with a neighbour that does not avoid) is planned again, its rows
         linearised around the candidate :func:`choose_escape` picks instead of the previous plan
         (:mod:`baselines.vo.escape`). The re-plan replaces it if its predicted clearance is larger
         and non-negative (or the candidate is not clear either); otherwise a candidate predicted
@@ -440,8 +441,11 @@ class VOMPC(MPCBase):
         # avoid, with escape_from="passive"); candidates are made for those only
         softened = np.array(rows)
         soft_nb = nb.take(softened)
-        among = ~soft_nb.active if self.vo_settings.escape_from == "passive" else None
+        escape_from = self.vo_settings.escape_from
+        among = ~soft_nb.active if escape_from == "passive" else None
         gap = predicted_clearance(plans[..., :2], radius[softened], soft_nb, among)[:, 0]
+        if escape_from == "with_passive":  # only hosts with a neighbour that does not avoid
+            gap = np.where((soft_nb.valid & ~soft_nb.active).any(axis=1), gap, np.inf)
         touch = np.flatnonzero(gap < 0.0)
         if not touch.size:
             return set()

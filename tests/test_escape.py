@@ -104,11 +104,37 @@ def test_escape_is_the_planners_option_only():
         VOMPC(escape="yes")
     assert VOMPC().settings()["escape_from"] == "any"
     assert VOMPC(escape=True, escape_from="passive").settings()["escape_from"] == "passive"
-    with pytest.raises(ValueError, match="escape_from must be one of 'any', 'passive'"):
+    with pytest.raises(ValueError, match="escape_from must be one of 'any', 'passive', 'with_passive'"):
         VOMPC(escape=True, escape_from="movers")
 
 
-@pytest.mark.parametrize("escape_from", ["any", "passive"])
+def _circle_actions(policy, steps: int = 80) -> tuple[list[np.ndarray], int]:
+    """Every action of the first ``steps`` of circle12 seed 0 (noise 1), and the escapes taken."""
+    env = vo_env.parallel_env("circle", n_agents=12, noise_scale=1.0)
+    observations, infos = env.reset(seed=0)
+    policy.reset(env, 0)
+    actions, escapes = [], 0
+    for _ in range(steps):
+        act = policy.act(observations, infos)
+        actions.append(np.concatenate([act[a] for a in sorted(act)]))
+        escapes += sum(bool(info.get("escape")) for info in policy.last_info.values())
+        observations, _, _, _, infos = env.step(act)
+    return actions, escapes
+
+
+def test_escapes_with_passive_leave_a_crowd_of_agents_to_its_rows():
+    """In a circle swap of agents only, escapes from any touch start (and change the actions);
+    with ``escape_from="with_passive"`` no host has a passive neighbour, so none starts and the
+    actions are the planner's without escapes, bit for bit."""
+    plain, none = _circle_actions(make_policy("vo-mpc"))
+    anyway, started = _circle_actions(make_policy("vo-mpc", escape=True))
+    beside, beside_started = _circle_actions(make_policy("vo-mpc", escape=True, escape_from="with_passive"))
+    assert none == 0 and started > 0 and beside_started == 0
+    assert any(not np.array_equal(a, b) for a, b in zip(anyway, plain, strict=True))
+    assert all(np.array_equal(a, b) for a, b in zip(beside, plain, strict=True))
+
+
+@pytest.mark.parametrize("escape_from", ["any", "passive", "with_passive"])
 def test_a_parked_agent_escapes_a_mover_group_that_struck_it_before(escape_from):
     """Tuning seed 489 (4 agents, 5 movers): a group of three movers at 1.2-1.3 m/s converges on
     a slow agent; without escapes its rows are infeasible from 0.6 m and it is struck. The

@@ -28,8 +28,10 @@ from baselines.vo.constraints import NeighborSet
 N_DIRECTIONS = 16
 #: m/s, the speed a fleeing candidate stops accelerating at.
 ESCAPE_SPEED = 2.0
-#: Which neighbours' predicted touch starts an escape (``VOSettings.escape_from``).
-ESCAPE_FROM = ("any", "passive")
+#: Which predicted touch starts an escape (``VOSettings.escape_from``): a touch with any
+#: neighbour; with a neighbour that does not avoid; with any neighbour, for a host that has one
+#: that does not avoid among its neighbours.
+ESCAPE_FROM = ("any", "passive", "with_passive")
 
 
 def escape_candidates(

@@ -122,7 +122,9 @@ class VOSettings:
         escape_from: which predicted touch starts an escape: ``"any"`` neighbour, or only a
             ``"passive"`` one (movers, static discs, agents not known to avoid), whose predicted
             track a re-plan can trust; agents that avoid turn away, so their constant-velocity
-            prediction overstates the danger.
+            prediction overstates the danger; or (``"with_passive"``) a touch with any
+            neighbour, by a host with a passive neighbour in its set (where no neighbour is
+            passive, agents that all avoid share the rows' work, as without escapes).
     """
 
     delta: float = 0.1
